@@ -1,0 +1,1 @@
+"""infraslam: eval package."""

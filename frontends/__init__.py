@@ -1,0 +1,1 @@
+"""infraslam: frontends package."""

@@ -1,0 +1,1 @@
+"""infraslam: landmarks package."""

@@ -1,0 +1,1 @@
+"""infraslam: sim package."""

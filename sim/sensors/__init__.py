@@ -1,0 +1,1 @@
+"""Simulated sensors: stereo, forward-looking sonar, LiDAR and camera, ray-cast against the world."""

@@ -1,0 +1,123 @@
+"""The ``infraslam`` command line: the one module that sees every package.
+
+User errors (bad files, bad config, bad arguments) exit non-zero with one short message and
+no traceback; ``--debug`` shows the traceback.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from importlib.metadata import PackageNotFoundError, version
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from slam.config import ConfigError, InfraslamConfig, dump_config, load_config
+
+app = typer.Typer(
+    name="infraslam",
+    help=(
+        "Factor-graph SLAM and global mapping for pipe and net inspection.\n\n"
+        "Examples:\n\n"
+        "  infraslam demo\n\n"
+        "  infraslam info mission.bag --json\n\n"
+        "  infraslam dump-config > my.yaml\n\n"
+        "  infraslam simulate --seed 11 -o sim11\n\n"
+        "  infraslam run sim11/mission.mcap --frontends oracle -o runs/sim11"
+    ),
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+
+_STATE = {"debug": False}
+
+ConfigOption = Annotated[
+    Path | None, typer.Option("--config", "-c", help="sparse YAML config overriding the defaults")
+]
+
+
+class UserError(Exception):
+    """An error caused by the user's input; printed as one line without a traceback."""
+
+
+# Errors that come from the user's input rather than from a bug.
+USER_ERRORS: tuple[type[BaseException], ...] = (
+    UserError,
+    ConfigError,
+    FileNotFoundError,
+    NotADirectoryError,
+    IsADirectoryError,
+    PermissionError,
+    ValueError,
+)
+
+
+def _version() -> str:
+    try:
+        return version("infraslam")
+    except PackageNotFoundError:
+        return "unknown (not installed)"
+
+
+def _version_callback(value: bool) -> None:
+    if value:
+        typer.echo(f"infraslam {_version()}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _root(
+    debug: Annotated[bool, typer.Option("--debug", help="show tracebacks of errors")] = False,
+    _show_version: Annotated[
+        bool,
+        typer.Option("--version", callback=_version_callback, is_eager=True, help="print the version"),
+    ] = False,
+) -> None:
+    _STATE["debug"] = debug
+
+
+def config_from(path: Path | None) -> InfraslamConfig:
+    """Load the config for a command (defaults + file + environment)."""
+    return load_config(path)
+
+
+def echo_json(obj: object) -> None:
+    """Print one JSON object on stdout."""
+    typer.echo(json.dumps(obj, indent=2, allow_nan=False))
+
+
+@app.command("dump-config")
+def dump_config_command(config: ConfigOption = None) -> None:
+    """Print the full configuration as commented YAML (the defaults, or CONFIG applied to them).
+
+    Example: infraslam dump-config > my.yaml && infraslam dump-config --config my.yaml
+    """
+    typer.echo(dump_config(config_from(config)), nl=False)
+
+
+def main() -> None:
+    """Entry point of the console script."""
+    debug = "--debug" in sys.argv[1:]
+    try:
+        app(standalone_mode=False)
+    except USER_ERRORS as error:
+        if debug:
+            raise
+        message = str(error).strip() or type(error).__name__
+        typer.echo(f"error: {message}", err=True)
+        sys.exit(2)
+    except typer.Exit as done:
+        sys.exit(done.exit_code)
+    except typer.Abort:
+        typer.echo("aborted", err=True)
+        sys.exit(130)
+    except Exception as click_error:  # click's usage errors carry their own exit code
+        from click.exceptions import ClickException
+
+        if isinstance(click_error, ClickException) and not debug:
+            click_error.show()
+            sys.exit(click_error.exit_code)
+        raise
