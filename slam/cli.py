@@ -102,22 +102,10 @@ def main() -> None:
     """Entry point of the console script."""
     debug = "--debug" in sys.argv[1:]
     try:
-        app(standalone_mode=False)
+        app()  # standalone: typer prints usage errors itself and exits 2
     except USER_ERRORS as error:
         if debug:
             raise
         message = str(error).strip() or type(error).__name__
         typer.echo(f"error: {message}", err=True)
         sys.exit(2)
-    except typer.Exit as done:
-        sys.exit(done.exit_code)
-    except typer.Abort:
-        typer.echo("aborted", err=True)
-        sys.exit(130)
-    except Exception as click_error:  # click's usage errors carry their own exit code
-        from click.exceptions import ClickException
-
-        if isinstance(click_error, ClickException) and not debug:
-            click_error.show()
-            sys.exit(click_error.exit_code)
-        raise
