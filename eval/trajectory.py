@@ -13,7 +13,7 @@ File conventions:
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from decimal import Decimal
 from pathlib import Path
 from typing import Literal
@@ -31,10 +31,15 @@ class TrajectoryFormatError(ValueError):
 
 @dataclass(frozen=True)
 class Trajectory:
-    """Stamped poses ``world_T_body``: ``stamps_ns`` (N,) int64, ``poses`` (N, 4, 4) float64."""
+    """Stamped poses ``world_T_body``: ``stamps_ns`` (N,) int64, ``poses`` (N, 4, 4) float64.
+
+    A trajectory read from quaternions keeps them (``source_quats_xyzw``) so that writing it
+    back gives the same numbers: quaternion -> matrix -> quaternion is not exact to the last bit.
+    """
 
     stamps_ns: np.ndarray
     poses: np.ndarray
+    source_quats_xyzw: np.ndarray | None = field(default=None, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         stamps = np.asarray(self.stamps_ns, dtype=np.int64).reshape(-1)
@@ -68,7 +73,8 @@ class Trajectory:
 
     def subset(self, indices: np.ndarray) -> Trajectory:
         """The poses at ``indices`` (an index array or boolean mask)."""
-        return Trajectory(self.stamps_ns[indices], self.poses[indices])
+        quats = None if self.source_quats_xyzw is None else self.source_quats_xyzw[indices]
+        return Trajectory(self.stamps_ns[indices], self.poses[indices], quats)
 
     def transformed(self, world2_T_world: np.ndarray) -> Trajectory:
         """The trajectory expressed in another world frame (left-multiplied)."""
@@ -84,10 +90,13 @@ class Trajectory:
         if positions.shape[0]:
             poses[:, :3, :3] = Rotation.from_quat(np.asarray(quats_xyzw, dtype=float)).as_matrix()
         poses[:, :3, 3] = positions
-        return Trajectory(np.asarray(stamps_ns, dtype=np.int64), poses)
+        quats = np.asarray(quats_xyzw, dtype=float).reshape(-1, 4).copy()
+        return Trajectory(np.asarray(stamps_ns, dtype=np.int64), poses, quats)
 
     def quaternions_xyzw(self) -> np.ndarray:
-        """(N, 4) unit quaternions in x y z w order, w >= 0."""
+        """(N, 4) unit quaternions in x y z w order (those read from a file, else w >= 0)."""
+        if self.source_quats_xyzw is not None:
+            return self.source_quats_xyzw
         if len(self) == 0:
             return np.zeros((0, 4))
         quats = Rotation.from_matrix(self.poses[:, :3, :3]).as_quat()
@@ -113,7 +122,8 @@ def _numeric_rows(path: Path, delimiter: str | None, expected: int) -> list[tupl
             text = line.strip()
             if not text or text.startswith(("#", "%")):
                 continue
-            tokens = [t for t in (text.split(delimiter) if delimiter else text.split()) if t.strip()]
+            parts = text.split(delimiter) if delimiter else text.split()
+            tokens = [t for t in parts if t.strip()]
             if len(tokens) < expected:
                 raise TrajectoryFormatError(
                     f"{path}:{number}: expected {expected} values, got {len(tokens)}"
@@ -205,7 +215,9 @@ def read_trajectory(path: str | Path, fmt: TrajectoryFormat = "tum") -> Trajecto
     if not path.is_file():
         raise FileNotFoundError(f"{path}: trajectory file not found")
     if fmt not in _READERS:
-        raise TrajectoryFormatError(f"{path}: unknown format {fmt!r}, expected one of {sorted(_READERS)}")
+        raise TrajectoryFormatError(
+            f"{path}: unknown format {fmt!r}, expected one of {sorted(_READERS)}"
+        )
     return _READERS[fmt](path)
 
 

@@ -161,7 +161,9 @@ class Odometry:
 
     def __post_init__(self) -> None:
         if self.end_ns <= self.start_ns:
-            raise ValueError(f"Odometry: end_ns {self.end_ns} must be after start_ns {self.start_ns}")
+            raise ValueError(
+                f"Odometry: end_ns {self.end_ns} must be after start_ns {self.start_ns}"
+            )
         object.__setattr__(self, "start_T_end", _as_matrix("start_T_end", self.start_T_end, (4, 4)))
         cov = _as_matrix("covariance", self.covariance, (6, 6))
         _check_covariance("Odometry.covariance", cov)
@@ -170,7 +172,7 @@ class Odometry:
 
 @dataclass(frozen=True)
 class DepthMeasurement:
-    """Absolute depth: ``z_world_m`` of ``base_link`` in the ENU ``map`` frame (negative below surface)."""
+    """Absolute depth: ``z_world_m`` of ``base_link`` in ENU ``map`` (< 0 below the surface)."""
 
     stamp_ns: int
     z_world_m: float

@@ -73,7 +73,9 @@ def _root(
     debug: Annotated[bool, typer.Option("--debug", help="show tracebacks of errors")] = False,
     _show_version: Annotated[
         bool,
-        typer.Option("--version", callback=_version_callback, is_eager=True, help="print the version"),
+        typer.Option(
+            "--version", callback=_version_callback, is_eager=True, help="print the version"
+        ),
     ] = False,
 ) -> None:
     _STATE["debug"] = debug
@@ -96,6 +98,40 @@ def dump_config_command(config: ConfigOption = None) -> None:
     Example: infraslam dump-config > my.yaml && infraslam dump-config --config my.yaml
     """
     typer.echo(dump_config(config_from(config)), nl=False)
+
+
+@app.command("info")
+def info_command(
+    mission: Annotated[
+        Path, typer.Argument(help="a ROS1 .bag, a ROS2 bag folder (.db3) or an .mcap file")
+    ],
+    as_json: Annotated[bool, typer.Option("--json", help="print one JSON object")] = False,
+) -> None:
+    """List the topics of a recording (type, count, rate, start/end) and suggest a topic mapping.
+
+    Example: infraslam info mission.bag --json
+    """
+    from slam.mission import mission_info
+
+    info = mission_info(mission)
+    if as_json:
+        echo_json(info)
+        return
+    duration_s = (info["end_ns"] - info["start_ns"]) * 1e-9
+    typer.echo(
+        f"{info['path']}: {duration_s:.3f} s, start {info['start_ns']} ns, end {info['end_ns']} ns"
+    )
+    width = max(len(t["name"]) for t in info["topics"])
+    for topic in info["topics"]:
+        typer.echo(
+            f"  {topic['name']:<{width}}  {topic['count']:>8}  "
+            f"{topic['rate_hz']:>9.3f} Hz  {topic['type']}"
+        )
+    if info["suggested_topics"]:
+        typer.echo("suggested config (mission.topics):")
+        typer.echo("mission:\n  topics:")
+        for key, name in info["suggested_topics"].items():
+            typer.echo(f"    {key}: {name}")
 
 
 def main() -> None:

@@ -101,15 +101,23 @@ class TopicsConfig(StrictModel):
     )
     imu: str = Field("/nav/imu", description="AHRS attitude, sensor_msgs/Imu (optional)")
     depth: str = Field(
-        "/nav/depth", description="depth sensor, geometry_msgs/PoseWithCovarianceStamped z (optional)"
+        "/nav/depth",
+        description="depth sensor, geometry_msgs/PoseWithCovarianceStamped z (optional)",
     )
-    stereo_cloud: str = Field("/stereo/points", description="stereo point cloud, sensor_msgs/PointCloud2")
+    stereo_cloud: str = Field(
+        "/stereo/points", description="stereo point cloud, sensor_msgs/PointCloud2"
+    )
     sonar_image: str = Field(
-        "/sonar/image", description="forward-looking sonar, marine_acoustic_msgs/ProjectedSonarImage"
+        "/sonar/image",
+        description="forward-looking sonar, marine_acoustic_msgs/ProjectedSonarImage",
     )
     lidar_cloud: str = Field("/lidar/points", description="LiDAR scan, sensor_msgs/PointCloud2")
-    camera_image: str = Field("/camera/image_raw", description="monocular camera, sensor_msgs/Image")
-    camera_info: str = Field("/camera/camera_info", description="camera intrinsics, sensor_msgs/CameraInfo")
+    camera_image: str = Field(
+        "/camera/image_raw", description="monocular camera, sensor_msgs/Image"
+    )
+    camera_info: str = Field(
+        "/camera/camera_info", description="camera intrinsics, sensor_msgs/CameraInfo"
+    )
     oracle_prefix: str = Field(
         "/sim/oracle", description="prefix of the simulator's oracle observation topics"
     )
@@ -147,8 +155,12 @@ class InfraslamConfig(BaseSettings):
     mission: MissionConfig = Field(MissionConfig(), description="recording and topics")
     rig: RigConfig = Field(RigConfig(), description="sensor extrinsics")
     frontends: FrontendsConfig = Field(FrontendsConfig(), description="per-sensor frontends")
-    backend: BackendConfig = Field(BackendConfig(), description="keyframes, factors, association, iSAM2")
-    evaluation: EvaluationConfig = Field(EvaluationConfig(), description="metrics against ground truth")
+    backend: BackendConfig = Field(
+        BackendConfig(), description="keyframes, factors, association, iSAM2"
+    )
+    evaluation: EvaluationConfig = Field(
+        EvaluationConfig(), description="metrics against ground truth"
+    )
     output: OutputConfig = Field(OutputConfig(), description="run folder contents")
     sim: SimConfig = Field(SimConfig(), description="the simulator (infraslam simulate)")
 
@@ -203,7 +215,9 @@ def load_config(path: str | Path | None = None) -> InfraslamConfig:
         if loaded is None:
             loaded = {}
         if not isinstance(loaded, dict):
-            raise ConfigError(f"{path}: expected a mapping of config sections, got {type(loaded).__name__}")
+            raise ConfigError(
+                f"{path}: expected a mapping of config sections, got {type(loaded).__name__}"
+            )
         overrides = loaded
     env_keys = [key for key in os.environ if key.startswith(ENV_PREFIX)]
     if env_keys:
@@ -230,7 +244,11 @@ def _dump_model(model: BaseModel, indent: int, lines: list[str]) -> None:
         if isinstance(value, BaseModel):
             lines.append(f"{pad}{name}:")
             _dump_model(value, indent + 1, lines)
-        elif isinstance(value, dict) and value and all(isinstance(v, BaseModel) for v in value.values()):
+        elif (
+            isinstance(value, dict)
+            and value
+            and all(isinstance(v, BaseModel) for v in value.values())
+        ):
             lines.append(f"{pad}{name}:")
             for key, item in value.items():
                 lines.append(f"{pad}  {_yaml_scalar(key)}:")

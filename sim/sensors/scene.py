@@ -1,0 +1,118 @@
+"""A labelled ray-casting scene: open3d's Embree ``RaycastingScene`` plus per-triangle labels.
+
+Every mesh added carries a semantic class and an instance id (see ``sim.sensors.labels``) per
+triangle, so a hit's ``(geometry id, primitive id)`` resolves to its label in one vectorised
+lookup. The scene is built once per world and then only queried, in batches.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import open3d as o3d
+
+from sim.sensors.labels import LabelClass
+from sim.sensors.meshes import Mesh
+
+
+@dataclass
+class RayHits:
+    """First hits of a batch of rays (``N`` rays; misses have ``t = inf`` and class NONE)."""
+
+    t: np.ndarray  # (N,) distance along the unit direction, metres
+    points: np.ndarray  # (N, 3) hit points in the world frame (nan for misses)
+    normals: np.ndarray  # (N, 3) unit surface normals facing the ray origin
+    label: np.ndarray  # (N,) uint8 LabelClass
+    instance: np.ndarray  # (N,) uint32
+
+    @property
+    def hit(self) -> np.ndarray:
+        """Mask of rays that hit something."""
+        return np.isfinite(self.t)
+
+
+class LabelledScene:
+    """Meshes with per-triangle labels, ray-cast with Embree (``threads`` 0 = all cores)."""
+
+    def __init__(self, threads: int = 0) -> None:
+        self._scene = o3d.t.geometry.RaycastingScene()
+        self._labels: list[np.ndarray] = []
+        self._instances: list[np.ndarray] = []
+        self._offsets = np.zeros(1, dtype=np.int64)
+        self._threads = threads
+        self.n_triangles = 0
+        self._label_table = np.zeros(0, np.uint8)
+        self._instance_table = np.zeros(0, np.uint32)
+
+    def add(
+        self,
+        mesh: Mesh,
+        label: LabelClass | np.ndarray,
+        instance: int | np.ndarray = 0,
+    ) -> None:
+        """Add ``mesh``; ``label`` and ``instance`` are one value or one per triangle."""
+        n = mesh.n_triangles
+        geometry_id = self._scene.add_triangles(
+            o3d.core.Tensor(mesh.vertices.astype(np.float32)),
+            o3d.core.Tensor(mesh.triangles.astype(np.uint32)),
+        )
+        if geometry_id != len(self._labels):
+            raise RuntimeError(f"open3d returned geometry id {geometry_id}, expected sequential ids")
+        self._labels.append(np.broadcast_to(np.asarray(label, np.uint8), (n,)).copy())
+        self._instances.append(np.broadcast_to(np.asarray(instance, np.uint32), (n,)).copy())
+        self.n_triangles += n
+        self._offsets = np.cumsum([0] + [len(lab) for lab in self._labels])
+        self._label_table = np.concatenate(self._labels)
+        self._instance_table = np.concatenate(self._instances)
+
+    @property
+    def empty(self) -> bool:
+        """True when nothing was added."""
+        return not self._labels
+
+    def cast(self, origins: np.ndarray, directions: np.ndarray) -> RayHits:
+        """First hits of rays ``origins`` (N, 3) or (3,) along unit ``directions`` (N, 3)."""
+        directions = np.asarray(directions, np.float32).reshape(-1, 3)
+        origins = np.broadcast_to(np.asarray(origins, np.float32), directions.shape)
+        n = len(directions)
+        if self.empty or n == 0:
+            nan = np.full((n, 3), np.nan)
+            return RayHits(np.full(n, np.inf), nan, nan, np.zeros(n, np.uint8), np.zeros(n, np.uint32))
+        rays = o3d.core.Tensor(np.concatenate([origins, directions], axis=1))
+        result = self._scene.cast_rays(rays, nthreads=self._threads)
+        t = result["t_hit"].numpy().astype(np.float64)
+        hit = np.isfinite(t)
+        geometry = result["geometry_ids"].numpy().astype(np.int64)
+        primitive = result["primitive_ids"].numpy().astype(np.int64)
+        normals = result["primitive_normals"].numpy().astype(np.float64)
+        # Triangle winding is arbitrary: face every normal towards the sensor.
+        flip = np.einsum("ij,ij->i", normals, directions) > 0.0
+        normals[flip] *= -1.0
+        label = np.zeros(n, np.uint8)
+        instance = np.zeros(n, np.uint32)
+        index = self._offsets[geometry[hit]] + primitive[hit]
+        label[hit] = self._label_table[index]
+        instance[hit] = self._instance_table[index]
+        points = np.full((n, 3), np.nan)
+        points[hit] = origins[hit] + t[hit, None] * directions[hit]
+        normals[~hit] = np.nan
+        return RayHits(t, points, normals, label, instance)
+
+    def occluded(self, points: np.ndarray, targets: np.ndarray, margin: float = 1e-3) -> np.ndarray:
+        """Mask of ``points`` (N, 3) whose straight line to ``targets`` ((N, 3) or (3,)) is
+        blocked (the first and last ``margin`` metres are ignored)."""
+        points = np.asarray(points, np.float64)
+        delta = np.broadcast_to(np.asarray(targets, np.float64), points.shape) - points
+        length = np.linalg.norm(delta, axis=1)
+        unit = delta / np.maximum(length, 1e-9)[:, None]
+        if self.empty or len(points) == 0:
+            return np.zeros(len(points), bool)
+        # Unnormalised directions spanning the segment make t = 1 the far end for every ray
+        # (open3d takes one scalar tfar).
+        span = delta - 2.0 * margin * unit
+        rays = np.concatenate([points + margin * unit, span], axis=1).astype(np.float32)
+        result = self._scene.test_occlusions(
+            o3d.core.Tensor(rays), tnear=0.0, tfar=1.0, nthreads=self._threads
+        )
+        return result.numpy().astype(bool) & (length > 2.0 * margin)
