@@ -20,14 +20,14 @@ and applies it to all of them, which shows how the error grows away from the sta
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal
+from typing import get_args
 
 import numpy as np
 
+from eval.config import AlignmentMethod
 from eval.trajectory import Trajectory
 
-AlignmentMethod = Literal["none", "se3", "sim3", "4dof"]
-ALIGNMENT_METHODS: tuple[str, ...] = ("none", "se3", "sim3", "4dof")
+ALIGNMENT_METHODS: tuple[str, ...] = get_args(AlignmentMethod)
 
 
 @dataclass(frozen=True)
@@ -35,13 +35,19 @@ class Alignment:
     """``p_ref = scale * R @ p_est + t`` with ``[R | t]`` the 4x4 ``rigid``, fitted by ``method``
     on the first ``n_used`` matched poses."""
 
-    method: str
+    method: AlignmentMethod
     rigid: np.ndarray
     scale: float
     n_used: int
 
     @staticmethod
-    def of(method: str, rotation: np.ndarray, translation: np.ndarray, scale: float, n_used: int):
+    def of(
+        method: AlignmentMethod,
+        rotation: np.ndarray,
+        translation: np.ndarray,
+        scale: float,
+        n_used: int,
+    ) -> Alignment:
         """Build from the rotation and translation parts."""
         rigid = np.eye(4)
         rigid[:3, :3] = rotation
@@ -96,7 +102,7 @@ def yaw_translation(p_est: np.ndarray, p_ref: np.ndarray) -> tuple[np.ndarray, n
 
 
 def fit_alignment(
-    ref: Trajectory, est: Trajectory, method: str, n_to_align: int | None = None
+    ref: Trajectory, est: Trajectory, method: AlignmentMethod, n_to_align: int | None = None
 ) -> Alignment:
     """Fit ``method`` to matched (equal-length) ``ref`` and ``est``, on the first
     ``n_to_align`` poses when given (all otherwise)."""

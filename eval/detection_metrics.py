@@ -5,17 +5,21 @@
   never becomes an instance);
 - instances: IoU of point sets and F1 at IoU >= 0.5 (PASCAL VOC, seed 000 eq. 4-5);
 - boxes: mAP50 and mAP50-95 (COCO: greedy matching in score order, 101-point interpolated
-  precision; seed 003 reports these from YOLO. Ultralytics integrates the same envelope with
-  the trapezoid rule and matches by IoU first, so its values differ in the third decimal);
+  precision, every detection kept where COCO caps at 100 an image; seed 003 reports these
+  from YOLO. Ultralytics integrates the same envelope with the trapezoid rule and matches by
+  IoU first, so its values can differ slightly); with precision and recall at IoU 0.5 at
+  the score threshold of maximum F1 per class (seed 003's P. and R.; Ultralytics picks one
+  threshold for the mean F1 over classes on a smoothed curve, so expect small differences);
 - binary masks: Dice and IoU (seed 001).
 
-Empty cases follow one rule: a ratio whose denominator is zero is 1.0 when there was
-nothing to find and nothing was reported, else 0.0.
+Empty cases follow one rule: a ratio (precision, recall, F1, Dice, IoU) whose denominator is
+zero is 1.0 when there was nothing to find and nothing was reported, else 0.0. AP is 0.0 for
+a class with ground truth and no detections; a class without ground truth is left out.
 """
 
 from __future__ import annotations
 
-from collections.abc import Hashable, Sequence
+from collections.abc import Hashable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -36,25 +40,29 @@ def prf_from_counts(tp: int, fp: int, fn: int) -> dict[str, float | int]:
 
 
 def per_class_scores(
-    predicted: np.ndarray, truth: np.ndarray, classes: Sequence[Hashable]
+    predicted: np.ndarray,
+    truth: np.ndarray,
+    classes: Sequence[Hashable] | Mapping[Hashable, str],
 ) -> dict[str, Any]:
     """Per-point (or per-pixel: pass label images) scores of each class, with mF1 and 2mF1.
 
     ``predicted`` and ``truth`` are label arrays of one shape (any dtype); ``classes`` the
-    label values to score. ``2mF1`` is present when every class of :data:`SEED000_CLASSES`
-    is among ``classes``.
+    label values to score, or a mapping label value -> class name (e.g. ``{1: "pipe",
+    2: "valve", 0: "background"}``). ``2mF1`` is present when every class of
+    :data:`SEED000_CLASSES` is among the class names.
     """
     predicted, truth = np.asarray(predicted).reshape(-1), np.asarray(truth).reshape(-1)
     if predicted.shape != truth.shape:
         raise ValueError(f"labels: {predicted.size} predictions for {truth.size} ground truths")
+    names = dict(classes) if isinstance(classes, Mapping) else {c: str(c) for c in classes}
     scores: dict[str, Any] = {}
-    for label in classes:
+    for label, name in names.items():
         is_pred, is_true = predicted == label, truth == label
-        scores[str(label)] = prf_from_counts(
+        scores[name] = prf_from_counts(
             int(np.sum(is_pred & is_true)), int(np.sum(is_pred & ~is_true)),
             int(np.sum(~is_pred & is_true)),
         )
-    result: dict[str, Any] = {"classes": scores, "mF1": _mean_f1(scores, [str(c) for c in classes])}
+    result: dict[str, Any] = {"classes": scores, "mF1": _mean_f1(scores, list(scores))}
     if all(c in scores for c in SEED000_CLASSES):
         result["2mF1"] = _mean_f1(scores, SEED000_CLASSES)
     return result
@@ -166,13 +174,11 @@ _RECALL_POINTS = np.linspace(0.0, 1.0, 101)
 COCO_IOU_THRESHOLDS = np.linspace(0.5, 0.95, 10)
 
 
-def _average_precision(
+def _ranked_hits(
     detections: list[ImageBoxes], truths: list[ImageBoxes], label: Hashable, threshold: float
-) -> float | None:
-    """COCO AP of one class at one IoU threshold; None when the class has no ground truth."""
-    n_true = sum(int(np.sum(t.classes == label)) for t in truths)
-    if n_true == 0:
-        return None
+) -> tuple[np.ndarray, np.ndarray, int]:
+    """Scores and TP flags of one class's detections over all images, best score first, and
+    the number of true boxes of the class."""
     records = []  # (score, is_tp) of every detection of this class in every image
     for det, gt in zip(detections, truths, strict=True):
         d_mask, g_mask = det.classes == label, gt.classes == label
@@ -188,22 +194,45 @@ def _average_precision(
             if hit:
                 taken[j] = True
             records.append((float(scores[i]), hit))
-    if not records:
-        return 0.0
     records.sort(key=lambda r: -r[0])  # stable: keeps image order among equal scores
-    hits = np.array([h for _, h in records], dtype=float)
+    n_true = sum(int(np.sum(t.classes == label)) for t in truths)
+    return (np.array([r[0] for r in records]), np.array([r[1] for r in records], dtype=float),
+            n_true)
+
+
+def _precision_recall(hits: np.ndarray, n_true: int) -> tuple[np.ndarray, np.ndarray]:
     tp, fp = np.cumsum(hits), np.cumsum(1.0 - hits)
-    recall, precision = tp / n_true, tp / (tp + fp)
+    return tp / (tp + fp), tp / n_true
+
+
+def _average_precision(hits: np.ndarray, n_true: int) -> float:
+    """COCO AP: the mean over 101 recall points of the precision envelope (0 past the end)."""
+    if hits.size == 0:
+        return 0.0
+    precision, recall = _precision_recall(hits, n_true)
     envelope = np.maximum.accumulate(precision[::-1])[::-1]
     at = np.searchsorted(recall, _RECALL_POINTS, side="left")
     return float(np.mean(np.where(at < len(envelope), envelope[np.minimum(at, len(envelope) - 1)],
                                   0.0)))
 
 
-def box_map(detections: Sequence[ImageBoxes], truths: Sequence[ImageBoxes]) -> dict[str, Any]:
-    """mAP50 and mAP50-95 over images (one :class:`ImageBoxes` each, same order).
+def _best_f1(scores: np.ndarray, hits: np.ndarray, n_true: int) -> dict[str, float | None]:
+    """Precision and recall at the score threshold of maximum F1."""
+    if hits.size == 0:
+        return {"precision": 0.0, "recall": 0.0, "f1": 0.0, "score_threshold": None}
+    precision, recall = _precision_recall(hits, n_true)
+    f1 = np.divide(2 * precision * recall, precision + recall,
+                   out=np.zeros_like(precision), where=precision + recall > 0)
+    best = int(np.argmax(f1))
+    return {"precision": float(precision[best]), "recall": float(recall[best]),
+            "f1": float(f1[best]), "score_threshold": float(scores[best])}
 
-    The mean runs over classes with ground truth; None when no class has any.
+
+def box_map(detections: Sequence[ImageBoxes], truths: Sequence[ImageBoxes]) -> dict[str, Any]:
+    """mAP50 and mAP50-95 over images (one :class:`ImageBoxes` each, same order), and per class
+    the precision / recall at IoU 0.5 at the score threshold of maximum F1.
+
+    The means run over classes with ground truth; None when no class has any.
     """
     if len(detections) != len(truths):
         raise ValueError(f"boxes: {len(detections)} detection images for {len(truths)} truths")
@@ -215,8 +244,10 @@ def box_map(detections: Sequence[ImageBoxes], truths: Sequence[ImageBoxes]) -> d
     labels = sorted({c for t in truths for c in t.classes.tolist()}, key=str)
     per_class = {}
     for label in labels:
-        aps = [_average_precision(detections, truths, label, t) for t in COCO_IOU_THRESHOLDS]
-        per_class[str(label)] = {"ap50": aps[0], "ap50_95": float(np.mean(aps))}
+        ranked = [_ranked_hits(detections, truths, label, t) for t in COCO_IOU_THRESHOLDS]
+        aps = [_average_precision(hits, n_true) for _, hits, n_true in ranked]
+        per_class[str(label)] = {"ap50": aps[0], "ap50_95": float(np.mean(aps)),
+                                 "at_best_f1": _best_f1(*ranked[0])}
     return {
         "classes": per_class,
         "mAP50": float(np.mean([c["ap50"] for c in per_class.values()])) if labels else None,

@@ -6,10 +6,13 @@ linear_sum_assignment``) on a cost that is infinite outside a gate
 
 - point landmarks (valve, elbow, tee, pipe_end, hole, defect): Euclidean distance;
 - pipe runs: the mean distance of the estimated run's two ends to the ground-truth run's
-  axis line, gated also on the angle between the axes and on a positive overlap of the
-  estimated run projected onto the ground-truth segment;
-- net panels: the difference of the plane offsets after orienting both normals alike,
-  gated on the angle between the normals.
+  axis line plus the gate times the part of the shorter run that does not overlap the other
+  along the true axis; gated also on the angle between the axes and on an overlap of at
+  least :data:`MIN_RUN_OVERLAP` of the shorter run;
+- net panels: the distance of the ground-truth panel's centre (or, without an extent, its
+  plane point nearest the origin) from the estimated plane plus the angle between the normals
+  in radians, gated on both (normals oriented alike: ``(n, d)`` and ``(-n, -d)`` are one
+  plane).
 
 Per class: precision, recall, F1 (matched = true positive), error statistics of the matched
 pairs, and map consistency: ``duplicates`` counts unmatched estimated landmarks that fall
@@ -29,41 +32,38 @@ pipe/valve paper (seed 000) so they compare with its published values.
 from __future__ import annotations
 
 from collections.abc import Iterable, Sequence
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
 from eval.config import EvaluationConfig
+from eval.detection_metrics import prf_from_counts
+from eval.metrics import ErrorStats
 from frontends.observations import PipeEnd, PointKind
+from landmarks.export import panel_anchor, sigma_m
 from landmarks.types import LandmarkMap, MapPoint, NetPanel, PipeRun
 
+MIN_RUN_OVERLAP = 0.5  # fraction of the shorter run; collinear neighbours only touch
+_STAT_KEYS = ("rmse", "mean", "median", "std", "min", "max")
 # Costs outside the gate; finite, because linear_sum_assignment rejects infeasible rows.
 _BLOCKED = 1e12
 
 
 def error_stats(values: Iterable[float]) -> dict[str, float | int | None]:
-    """rmse, mean, median and max of non-negative errors (None when there are none)."""
+    """evo-style statistics (:class:`eval.metrics.ErrorStats` without sse) of errors; the
+    values are None when there are no errors."""
     array = np.asarray(list(values), dtype=float)
     if array.size == 0:
-        return {"count": 0, "rmse": None, "mean": None, "median": None, "max": None}
-    return {
-        "count": int(array.size),
-        "rmse": float(np.sqrt(np.mean(array**2))),
-        "mean": float(np.mean(array)),
-        "median": float(np.median(array)),
-        "max": float(np.max(array)),
-    }
+        return {"count": 0, **dict.fromkeys(_STAT_KEYS)}
+    stats = ErrorStats.of(array).to_json()
+    return {"count": stats["count"], **{key: stats[key] for key in _STAT_KEYS}}
 
 
 def prf(tp: int, n_est: int, n_gt: int) -> dict[str, float | int]:
-    """Precision, recall and F1 from a match count; an empty side scores 1 only if both are."""
-    fp, fn = n_est - tp, n_gt - tp
-    precision = tp / n_est if n_est else (1.0 if n_gt == 0 else 0.0)
-    recall = tp / n_gt if n_gt else (1.0 if n_est == 0 else 0.0)
-    denominator = 2 * tp + fp + fn
-    f1 = 2 * tp / denominator if denominator else 1.0
-    return {"tp": tp, "fp": fp, "fn": fn, "precision": precision, "recall": recall, "f1": f1}
+    """Precision, recall and F1 from a match count and the sizes of both sides."""
+    return prf_from_counts(tp, n_est - tp, n_gt - tp)
 
 
 def gated_assignment(cost: np.ndarray, gated: np.ndarray) -> list[tuple[int, int]]:
@@ -83,21 +83,24 @@ def _duplicates(gated: np.ndarray, pairs: list[tuple[int, int]]) -> int:
     return int(gated[np.ix_(unmatched, matched_gt)].any(axis=1).sum())
 
 
-def _angle_deg(a: np.ndarray, b: np.ndarray, signed: bool = True) -> float:
+def _angle_deg(a: np.ndarray, b: np.ndarray, oriented: bool = True) -> float:
+    """Angle between two vectors; between two lines (sign-free) when not ``oriented``."""
     cosine = float(np.dot(a, b) / max(np.linalg.norm(a) * np.linalg.norm(b), 1e-12))
-    if not signed:
+    if not oriented:
         cosine = abs(cosine)
     return float(np.degrees(np.arccos(np.clip(cosine, -1.0, 1.0))))
 
 
-def _consistency(est: Sequence[Any], errors: Sequence[np.ndarray], pairs) -> dict[str, Any]:
+def _consistency(
+    est: Sequence[MapPoint], errors: Sequence[np.ndarray], pairs: list[tuple[int, int]]
+) -> dict[str, Any]:
     """NEES of matched landmarks with a covariance, sigma and observation counts of all."""
     nees = [
         float(err @ np.linalg.solve(est[r].covariance, err))
         for (r, _), err in zip(pairs, errors, strict=True)
         if est[r].covariance is not None
     ]
-    sigmas = [float(np.sqrt(np.trace(e.covariance))) for e in est if e.covariance is not None]
+    sigmas = [sigma_m(e.covariance) for e in est if e.covariance is not None]
     return {
         "nees_mean": float(np.mean(nees)) if nees else None,
         "sigma_median_m": float(np.median(sigmas)) if sigmas else None,
@@ -119,7 +122,7 @@ def _point_class(est: list[MapPoint], gt: list[MapPoint], gate_m: float) -> dict
         "gate_m": gate_m,
     }
     stats = error_stats(np.linalg.norm(errors, axis=1) if errors else [])
-    result["matched"] = stats.pop("count")
+    stats.pop("count")  # the same as tp
     result.update({f"position_{name}_m": value for name, value in stats.items()})
     result["duplicates"] = _duplicates(gated, pairs)
     result.update(_consistency(est, errors, pairs))
@@ -144,7 +147,7 @@ def _valve_attributes(est: list[MapPoint], gt: list[MapPoint], pairs_ids) -> dic
     typed = _matched_attributes(est, gt, pairs_ids, "valve_type")
     # A valve axis is a line through the valve body: its sign carries no meaning.
     axis_errors = [
-        _angle_deg(np.asarray(a, dtype=float), np.asarray(b, dtype=float), signed=False)
+        _angle_deg(np.asarray(a, dtype=float), np.asarray(b, dtype=float), oriented=False)
         for a, b in _matched_attributes(est, gt, pairs_ids, "axis_world")
     ]
     return {
@@ -160,14 +163,16 @@ def _hole_attributes(est: list[MapPoint], gt: list[MapPoint], pairs_ids) -> dict
 
 
 def _run_geometry(est: PipeRun, gt: PipeRun) -> tuple[float, float, float]:
-    """(mean end-to-line distance m, axis angle rad, overlap m) of ``est`` against ``gt``."""
+    """(mean end-to-line distance m, axis angle rad, overlap fraction) of ``est`` against
+    ``gt``; the overlap is along the true axis, as a fraction of the shorter of the two."""
     origin, axis = np.asarray(gt.p0_world, float), gt.direction_world
     ends = np.array([est.p0_world, est.p1_world], dtype=float) - origin
     along = ends @ axis
     lateral = np.linalg.norm(ends - along[:, None] * axis, axis=1)
     overlap = min(along.max(), gt.length_m) - max(along.min(), 0.0)
-    angle = np.radians(_angle_deg(est.direction_world, axis, signed=False))
-    return float(lateral.mean()), float(angle), float(overlap)
+    shorter = max(min(along.max() - along.min(), gt.length_m), 1e-9)
+    angle = np.radians(_angle_deg(est.direction_world, axis, oriented=False))
+    return float(lateral.mean()), float(angle), float(overlap / shorter)
 
 
 def _both_real(run: PipeRun) -> bool:
@@ -183,8 +188,10 @@ def pipe_metrics(
     for i, e in enumerate(est):
         for j, g in enumerate(gt):
             lateral[i, j], angle[i, j], overlap[i, j] = _run_geometry(e, g)
-    gated = (lateral <= gate_m) & (angle <= angle_gate_rad) & (overlap > 0.0)
-    pairs = gated_assignment(lateral, gated)
+    gated = (lateral <= gate_m) & (angle <= angle_gate_rad) & (overlap >= MIN_RUN_OVERLAP)
+    # Collinear neighbours (runs joined at a valve or tee) are all near the line: prefer the
+    # run that overlaps most.
+    pairs = gated_assignment(lateral + gate_m * (1.0 - np.clip(overlap, 0.0, 1.0)), gated)
     length_pairs = [(r, c) for r, c in pairs if _both_real(est[r]) and _both_real(gt[c])]
     return {
         "n_est": len(est),
@@ -226,7 +233,7 @@ def _coverage(est: list[PipeRun], gt: list[PipeRun], gated: np.ndarray) -> float
         for start, stop in intervals:  # union of the intervals along the axis
             covered += max(0.0, stop - max(start, end))
             end = max(end, stop)
-    return covered / total
+    return float(covered / total)
 
 
 def _oriented(panel: NetPanel, reference: np.ndarray) -> tuple[np.ndarray, float]:
@@ -240,14 +247,16 @@ def _oriented(panel: NetPanel, reference: np.ndarray) -> tuple[np.ndarray, float
 def panel_metrics(
     est: list[NetPanel], gt: list[NetPanel], gate_m: float, angle_gate_rad: float
 ) -> dict[str, Any]:
-    """Match net panels and measure normal (deg) and plane-offset (m) errors."""
+    """Match net panels and measure normal (deg) and offset at the true panel (m) errors."""
     shape = (len(est), len(gt))
     offset, angle = np.zeros(shape), np.zeros(shape)
     for j, g in enumerate(gt):
-        n_gt, d_gt = _oriented(g, np.asarray(g.normal_world, float))
+        n_gt, _ = _oriented(g, np.asarray(g.normal_world, float))
+        anchor = panel_anchor(g)
         for i, e in enumerate(est):
             n_est, d_est = _oriented(e, n_gt)
-            offset[i, j] = abs(d_est - d_gt)
+            # Measured at the true panel, so the offset does not depend on the map origin.
+            offset[i, j] = abs(float(n_est @ anchor) - d_est)
             angle[i, j] = np.radians(_angle_deg(n_est, n_gt))
     gated = (offset <= gate_m) & (angle <= angle_gate_rad)
     pairs = gated_assignment(offset + angle, gated)
@@ -261,6 +270,46 @@ def panel_metrics(
         "duplicates": _duplicates(gated, pairs),
         "pairs": [[est[r].id, gt[c].id] for r, c in pairs],
     }
+
+
+def transform_map(
+    landmark_map: LandmarkMap, ref_T_est: np.ndarray, scale: float = 1.0
+) -> LandmarkMap:
+    """The map expressed in another frame: ``p_ref = scale * R p_est + t`` (the alignment of
+    :class:`eval.align.Alignment`), with covariances, valve axes and panel planes carried along.
+    """
+    rotation, translation = np.asarray(ref_T_est, float)[:3, :3], np.asarray(ref_T_est)[:3, 3]
+
+    def point(p: np.ndarray) -> np.ndarray:
+        return scale * rotation @ np.asarray(p, float) + translation
+
+    def cov(c: np.ndarray | None) -> np.ndarray | None:
+        return None if c is None else scale**2 * rotation @ c @ rotation.T
+
+    points = []
+    for p in landmark_map.points:
+        attributes = dict(p.attributes)
+        if "axis_world" in attributes:
+            attributes["axis_world"] = (rotation @ np.asarray(attributes["axis_world"])).tolist()
+        points.append(replace(p, p_world=point(p.p_world), covariance=cov(p.covariance),
+                              attributes=attributes))
+    runs = [
+        replace(r, p0_world=point(r.p0_world), p1_world=point(r.p1_world),
+                covariance0=cov(r.covariance0), covariance1=cov(r.covariance1),
+                diameter_m=scale * r.diameter_m)
+        for r in landmark_map.pipe_runs
+    ]
+    planes = []
+    for plane in landmark_map.planes:
+        normal = rotation @ np.asarray(plane.normal_world, float)
+        # n.p = d maps to n'.p' = scale * d + n'.t for p' = scale R p + t, n' = R n.
+        planes.append(replace(
+            plane, normal_world=normal,
+            distance_m=scale * plane.distance_m + float(normal @ translation),
+            center_world=None if plane.center_world is None else point(plane.center_world),
+            size_m=None if plane.size_m is None else tuple(scale * v for v in plane.size_m),
+        ))
+    return LandmarkMap(points=points, pipe_runs=runs, planes=planes)
 
 
 def evaluate_map(

@@ -1,7 +1,8 @@
 """Trajectory error metrics: ATE (APE), RPE, KITTI drift and final-position error.
 
-numpy only. The definitions are evo's (APE / RPE, ``evo.core.metrics``) and the KITTI
-odometry devkit's (drift), so results compare with numbers published with those tools:
+numpy and scipy only (no GTSAM). The definitions are evo's (APE / RPE, ``evo.core.metrics``)
+and the KITTI odometry devkit's (drift), so results compare with numbers published with those
+tools:
 
 - ATE: ``|p_est - p_ref|`` per matched pose after alignment (evo APE, translation part);
   ``ate_full`` is evo's full-transformation variant ``|inv(est) ref - I|_F`` (unitless) and
@@ -29,7 +30,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from eval.align import Alignment, fit_alignment
-from eval.config import EvaluationConfig
+from eval.config import KITTI_SEGMENT_LENGTHS_M, EvaluationConfig
 from eval.sync import associate
 from eval.trajectory import NS_PER_S, Trajectory
 
@@ -222,7 +223,7 @@ class KittiDrift:
 def kitti_drift(
     ref: Trajectory,
     est_aligned: Trajectory,
-    segment_lengths_m: Sequence[float] = (100, 200, 300, 400, 500, 600, 700, 800),
+    segment_lengths_m: Sequence[float] = KITTI_SEGMENT_LENGTHS_M,
     step_frames: int = 10,
 ) -> KittiDrift | None:
     """KITTI devkit drift (``calcSequenceErrors``); None when the reference path is shorter
@@ -256,8 +257,12 @@ def kitti_drift(
 
 @dataclass(frozen=True)
 class TrajectoryMetrics:
-    """Every trajectory metric of one estimate against one reference, with how it was computed."""
+    """Every trajectory metric of one estimate against one reference, with how it was computed.
+    ``ref_matched`` and ``est_aligned`` are the matched poses (estimate after alignment), for
+    plots of the error against time or distance."""
 
+    ref_matched: Trajectory
+    est_aligned: Trajectory
     alignment: Alignment
     matched: int
     ref_poses: int
@@ -317,6 +322,8 @@ def evaluate(
     stamps = ref_matched.stamps_ns
     rotation_errors_deg = np.rad2deg(ate_rotation_errors_rad(ref_matched, est_aligned))
     return TrajectoryMetrics(
+        ref_matched=ref_matched,
+        est_aligned=est_aligned,
         alignment=alignment,
         matched=len(pairs),
         ref_poses=len(ref),

@@ -35,6 +35,16 @@ class Row:
     key: str | None = None
 
 
+def _alignment_text(metrics: TrajectoryMetrics) -> str:
+    alignment = metrics.alignment
+    text = alignment.method
+    if alignment.method == "sim3":
+        text += f" (scale {alignment.scale:.4f})"
+    if alignment.method != "none" and alignment.n_used < metrics.matched:
+        text += f" on the first {alignment.n_used} poses"
+    return text
+
+
 def _drift(name: str) -> Callable[[TrajectoryMetrics], float | None]:
     return lambda m: None if m.drift is None else getattr(m.drift, name)
 
@@ -42,7 +52,7 @@ def _drift(name: str) -> Callable[[TrajectoryMetrics], float | None]:
 ROWS: tuple[Row, ...] = (
     Row("poses", lambda m: m.est_poses, "{:d}"),
     Row("matched", lambda m: m.matched, "{:d}"),
-    Row("alignment", lambda m: f"{m.alignment.method} (scale {m.alignment.scale:.4f})", "{}"),
+    Row("alignment", _alignment_text, "{}"),
     Row("distance [m]", lambda m: m.distance_m, "{:.2f}"),
     Row("ATE rmse [m]", lambda m: m.ate.rmse, key="ate_rmse"),
     Row("ATE mean [m]", lambda m: m.ate.mean, key="ate_mean"),

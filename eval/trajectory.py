@@ -115,7 +115,11 @@ def _ns_to_seconds_text(stamp_ns: int) -> str:
     return f"{sign}{whole}.{frac:09d}"
 
 
-def _numeric_rows(path: Path, delimiter: str | None, expected: int) -> list[tuple[int, list[str]]]:
+def _numeric_rows(
+    path: Path, delimiter: str | None, expected: int, extra_allowed: bool = False
+) -> list[tuple[int, list[str]]]:
+    # TUM and KITTI rows have an exact count (a KITTI file must not read as TUM); EuRoC csvs
+    # carry extra columns (velocities, biases) after the pose.
     rows = []
     with path.open() as handle:
         for number, line in enumerate(handle, start=1):
@@ -124,9 +128,10 @@ def _numeric_rows(path: Path, delimiter: str | None, expected: int) -> list[tupl
                 continue
             parts = text.split(delimiter) if delimiter else text.split()
             tokens = [t for t in parts if t.strip()]
-            if len(tokens) < expected:
+            if len(tokens) < expected or (len(tokens) > expected and not extra_allowed):
+                wanted = f"at least {expected}" if extra_allowed else str(expected)
                 raise TrajectoryFormatError(
-                    f"{path}:{number}: expected {expected} values, got {len(tokens)}"
+                    f"{path}:{number}: expected {wanted} values, got {len(tokens)}"
                 )
             rows.append((number, [t.strip() for t in tokens]))
     return rows
@@ -161,7 +166,7 @@ def read_kitti(path: str | Path) -> Trajectory:
 def read_euroc(path: str | Path) -> Trajectory:
     """Read a EuRoC state csv (ns stamp, position, quaternion w x y z, ...)."""
     path = Path(path)
-    rows = _numeric_rows(path, ",", 8)
+    rows = _numeric_rows(path, ",", 8, extra_allowed=True)
     stamps = []
     values = []
     for number, tokens in rows:

@@ -2,15 +2,145 @@
 
 from __future__ import annotations
 
+from typing import Literal
+
 from pydantic import BaseModel, ConfigDict, Field
 
 
 class StereoConfig(BaseModel):
-    """Stereo / point-cloud frontend (seed 000)."""
+    """Stereo / point-cloud frontend (seed 000): segmentation, then the Information Extraction
+    Algorithm (IEA). IEA defaults are the values of the seed authors' public code."""
 
     model_config = ConfigDict(extra="forbid", validate_assignment=True)
 
     enabled: bool = Field(True, description="run this frontend when its topic is present")
+    segmentation: Literal["geometric"] = Field(
+        "geometric",
+        description="geometric: no-training cylinder fitting on points + normals (the learned "
+        "EdgeConv segmentation is not shipped yet)",
+    )
+    # Noise model of the rig (seed 000: Manta G283 pair, images decimated to 960x720).
+    focal_px: float = Field(752.75, gt=0.0, description="focal length at 960x720, pixels")
+    baseline_m: float = Field(
+        0.12, gt=0.0, description="stereo baseline, m (not stated by seed 000; a typical AUV rig)"
+    )
+    disparity_noise_px: float = Field(
+        0.25, gt=0.0,
+        description="disparity noise sigma, pixels: range sigma_z = z^2 sigma_d / (f b)",
+    )
+    pixel_noise_px: float = Field(
+        0.5, gt=0.0, description="image-plane noise sigma, pixels: lateral sigma = z sigma_u / f"
+    )
+    max_range_m: float = Field(4.0, gt=0.0, description="points farther than this are dropped, m")
+    # Geometric segmentation.
+    seg_voxel_m: float = Field(0.01, gt=0.0, description="voxel of the cylinder search, m")
+    normal_knn: int = Field(16, ge=5, description="neighbours of the PCA normals")
+    pipe_radius_range_m: tuple[float, float] = Field(
+        (0.02, 0.125),
+        description="radii of pipes to look for, m (4 to 25 cm outer diameter: pool PVC to the "
+        "219 mm pipelines of the sonar seeds)",
+    )
+    shell_tolerance_m: float = Field(
+        0.008, gt=0.0,
+        description="cylinder shell half-width on top of 3 range sigmas (stereo smoothing), m",
+    )
+    min_pipe_length_m: float = Field(0.2, gt=0.0, description="shortest accepted pipe run, m")
+    min_length_diameters: float = Field(
+        2.5, gt=0.0,
+        description="shortest accepted pipe run in diameters (a short cylinder is any bump)",
+    )
+    max_gap_m: float = Field(
+        0.06, gt=0.0, description="largest gap along one run (matching holes, occlusions), m"
+    )
+    min_arc_deg: float = Field(
+        50.0, gt=0.0, le=180.0, description="narrowest visible arc of a pipe around its axis, deg"
+    )
+    max_inside_fraction: float = Field(
+        0.3, ge=0.0,
+        description="points inside the sensor-facing half of the bore allowed, as a fraction of "
+        "the shell points (stereo smears the silhouette into the bore)",
+    )
+    min_bin_support: float = Field(
+        0.7, gt=0.0, le=1.0,
+        description="fraction of 2-diameter bins along a run that must hold shell points",
+    )
+    use_colour_hypotheses: bool = Field(
+        True,
+        description="also seed cylinder hypotheses from regions of unusual colour (acceptance "
+        "stays geometric)",
+    )
+    colour_sigma: float = Field(
+        4.0, gt=0.0, description="chromaticity distance from the frame's own, robust sigmas"
+    )
+    colour_support: float = Field(
+        0.5, gt=0.0, le=1.0,
+        description="a cylinder whose shell is this much unusual colour is colour-supported; "
+        "one that is not must also pass the clean-cylinder tests (residual, normals)",
+    )
+    max_normal_error_deg: float = Field(
+        15.0, gt=0.0,
+        description="clean-cylinder test: median angle between normals and the radial direction",
+    )
+    pair_hypotheses: int = Field(
+        200, ge=0, description="point + normal pair samples of cylinder hypotheses per frame"
+    )
+    refine_hypotheses: int = Field(
+        12, ge=1, description="best-supported pair hypotheses refined and tested per frame"
+    )
+    max_side_height: float = Field(
+        0.0,
+        description="median height of the surface beside a pipe (1.3-2.5 radii off its axis, "
+        "towards the sensor), in radii, above which the cylinder is a bulge of a larger surface",
+    )
+    max_pipes: int = Field(8, ge=1, description="most pipe cylinders accepted per frame")
+    seed: int = Field(0, description="seed of the hypothesis sampling")
+    valve_reach_radii: float = Field(
+        4.0, gt=1.0,
+        description="valve candidates lie within this many pipe radii of an accepted pipe axis",
+    )
+    max_valve_extent_m: float = Field(
+        0.6, gt=0.0, description="largest extent of one valve cluster, m"
+    )
+    # Information Extraction Algorithm (seed 000 code defaults).
+    grow_radius_m: float = Field(0.04, gt=0.0, description="instance region-growing radius, m")
+    min_pipe_points: int = Field(50, ge=1, description="smallest pipe instance, points")
+    min_valve_points: int = Field(30, ge=1, description="smallest valve instance, points")
+    steal_radius_m: float = Field(
+        0.1, gt=0.0, description="a valve takes the pipe points this close to its centre, m"
+    )
+    valve_yaw_steps: int = Field(32, ge=1, description="yaw starts of the valve registration")
+    valve_icp_threshold_m: float = Field(
+        0.015, gt=0.0,
+        description="ICP correspondence distance for a valve on a 6 cm pipe (seed 000), m; "
+        "scales with the pipe diameter",
+    )
+    valve_min_fitness: float = Field(
+        0.4, ge=0.0, le=1.0, description="valves registering worse than this are dropped"
+    )
+    default_pipe_diameter_m: float = Field(
+        0.06, gt=0.0, description="diameter assumed for a valve with no pipe near it, m"
+    )
+    skeleton_voxel_m: float = Field(0.008, gt=0.0, description="pipe skeleton voxel, m")
+    closing_size: int = Field(6, ge=1, description="morphological closing, voxels square")
+    opening_size: int = Field(2, ge=1, description="morphological opening, voxels square")
+    min_chain_voxels: int = Field(8, ge=2, description="shortest skeleton chain kept, voxels")
+    elbow_lookahead: int = Field(10, ge=1, description="chain points either side for the bend")
+    elbow_angle_deg: float = Field(60.0, gt=0.0, description="bend above this is an elbow, deg")
+    union_distance_m: float = Field(
+        0.15, gt=0.0, description="chains with ends this close (and parallel) are one pipe, m"
+    )
+    union_angle_deg: float = Field(
+        15.0, gt=0.0, description="chains this parallel (and close) are one pipe, deg"
+    )
+    grip_fraction: float = Field(
+        0.5, ge=0.0, le=1.0, description="grip point at this fraction of each run's length"
+    )
+    valve_pipe_search_m: float = Field(
+        0.2, gt=0.0, description="pipes this close to a valve centre refine its direction, m"
+    )
+    axis_sample_spacing_m: float = Field(
+        0.05, gt=0.0, description="spacing of the axis samples of a PipeObservation, m"
+    )
 
 
 class SonarConfig(BaseModel):
@@ -19,6 +149,117 @@ class SonarConfig(BaseModel):
     model_config = ConfigDict(extra="forbid", validate_assignment=True)
 
     enabled: bool = Field(True, description="run this frontend when its topic is present")
+    detector: Literal["classical", "learned"] = Field(
+        "classical",
+        description="classical: seed 004 (seabed band, threshold, outlier removal, RANSAC); "
+        "learned: seed 001 (Wiener deconvolution, U-Net, skeleton, principal curve)",
+    )
+    # Polar sensor_msgs/Image input (rows = range bins, columns = beams from port to starboard).
+    image_fov_rad: float = Field(
+        2.2689280275926285,
+        gt=0.0,
+        description="horizontal aperture of a polar Image, rad (130 deg)",
+    )
+    image_range_m: tuple[float, float] = Field(
+        (0.1, 10.0), description="first and last range-bin centre of a polar Image, m"
+    )
+    image_elevation_aperture_rad: float = Field(
+        0.3490658503988659, gt=0.0, description="vertical aperture of a polar Image, rad (20 deg)"
+    )
+    # Flat-seabed geometry.
+    altitude_m: float = Field(
+        2.0, gt=0.0, description="base_link altitude over the seabed when no DVL value is given, m"
+    )
+    altitude_sigma_m: float = Field(
+        0.1, gt=0.0, description="altitude uncertainty (DVL + seabed relief under the fan), m"
+    )
+    azimuth_sigma_rad: float = Field(
+        0.0087, gt=0.0, description="bearing noise of one return, rad (0.5 deg beam width)"
+    )
+    pipe_diameter_m: float = Field(
+        0.219, gt=0.0, description="nominal pipe diameter for the target width, m (seed 004)"
+    )
+    # Classical detector (seed 004).
+    savgol_window_bins: int = Field(
+        31, ge=5, description="Savitzky-Golay window (order 2) over the per-bin std, range bins"
+    )
+    band_threshold: float = Field(
+        0.25, gt=0.0, lt=1.0,
+        description="seabed band: smoothed per-bin std above this fraction of its peak",
+    )
+    despeckle_kernel: tuple[int, int] = Field(
+        (3, 7), description="mean filter before the threshold, range bins x beams"
+    )
+    intensity_threshold: float = Field(
+        0.2, ge=0.0, lt=1.0, description="returns must exceed this fraction of full scale"
+    )
+    threshold_sigmas: float = Field(
+        3.5,
+        gt=0.0,
+        description="returns must also exceed their range's median by this many robust "
+        "standard deviations (1.4826 MAD, after the despeckle filter)",
+    )
+    max_candidates: int = Field(
+        3000, ge=100, description="at most this many of the brightest returns enter the filters"
+    )
+    sor_neighbours: int = Field(8, ge=1, description="statistical outlier removal: neighbours k")
+    sor_std_ratio: float = Field(
+        2.0, gt=0.0, description="statistical outlier removal: mean + ratio * std of k-NN distance"
+    )
+    ror_radius_m: float = Field(0.15, gt=0.0, description="radius outlier removal: radius, m")
+    ror_min_neighbours: int = Field(
+        5, ge=1, description="radius outlier removal: neighbours needed within the radius"
+    )
+    ransac_iterations: int = Field(256, ge=1, description="RANSAC line hypotheses per segment")
+    min_support_gemini: int = Field(
+        600, ge=1,
+        description="RANSAC minimum inliers at Gemini 720is resolution (512 beams x 6032 bins, "
+        "seed 004), scaled by the pixel count of the image",
+    )
+    min_length_m: float = Field(0.8, gt=0.0, description="shortest accepted pipe segment, m")
+    max_gap_m: float = Field(
+        0.6, gt=0.0, description="largest gap between inliers along one segment, m"
+    )
+    edge_guard_m: float = Field(
+        0.25, gt=0.0, description="returns this close in range to the seabed's leading edge "
+        "are on the edge, m",
+    )
+    max_front_share: float = Field(
+        0.5, ge=0.0, le=1.0,
+        description="a segment with more of its returns on the seabed's leading edge is the "
+        "edge's bright first return, not a pipe",
+    )
+    max_segments: int = Field(2, ge=1, description="pipe segments per image (2: one branch)")
+    sample_spacing_m: float = Field(0.25, gt=0.0, description="axis sample spacing, m")
+    end_margin_m: float = Field(
+        0.5, gt=0.0,
+        description="a segment end is a real end when the line runs on inside the seabed band "
+        "for this far without support, m",
+    )
+    random_seed: int = Field(0, description="seed of the RANSAC sampling")
+    # Learned detector (seed 001).
+    model_path: str = Field(
+        "", description="U-Net weights (.pt); empty: the shipped frontends/models/sonar_unet.pt"
+    )
+    wiener_noise_ratio: float = Field(
+        0.05, gt=0.0, description="Wiener deconvolution noise-to-signal power ratio"
+    )
+    psf_beam_width_rad: float = Field(
+        0.017453292519943295,
+        gt=0.0,
+        description="receive beam width (first null of the sinc^2 pattern), rad (1 deg, Gemini "
+        "720is)",
+    )
+    side_lobe_db: float = Field(
+        -13.3, le=0.0, description="first side-lobe level of the receive beam pattern, dB"
+    )
+    network_size: int = Field(
+        512, ge=64, description="the U-Net input is the fan resized to this many pixels square"
+    )
+    mask_threshold: float = Field(0.5, gt=0.0, lt=1.0, description="U-Net pipe probability cut")
+    min_mask_pixels: int = Field(
+        150, ge=1, description="smallest pipe component kept, pixels at network_size"
+    )
 
 
 class FrontendsConfig(BaseModel):

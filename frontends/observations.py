@@ -50,10 +50,22 @@ def _as_matrix(name: str, value: Any, shape: tuple[int, ...]) -> np.ndarray:
 
 
 def _check_covariance(name: str, cov: np.ndarray) -> None:
-    if not np.allclose(cov, cov.T, atol=1e-12 + 1e-9 * np.abs(cov).max()):
-        raise ValueError(f"{name}: covariance is not symmetric")
-    if np.linalg.eigvalsh(cov).min() <= 0.0:
-        raise ValueError(f"{name}: covariance is not positive definite")
+    _check_covariances(name, cov[None])
+
+
+def _check_covariances(name: str, covs: np.ndarray) -> None:
+    # Vectorised over a stack (K, n, n): a pipe observation has one covariance per sample.
+    # Same test as np.allclose(cov, cov.T, atol=1e-12 + 1e-9 * max|cov|) for each matrix.
+    transposed = np.swapaxes(covs, 1, 2)
+    atol = 1e-12 + 1e-9 * np.abs(covs).max(axis=(1, 2))
+    limit = atol[:, None, None] + 1e-5 * np.abs(transposed)
+    where = "" if covs.shape[0] == 1 else "[{}]"
+    bad = np.flatnonzero((np.abs(covs - transposed) > limit).any(axis=(1, 2)))
+    if bad.size:
+        raise ValueError(f"{name}{where.format(bad[0])}: covariance is not symmetric")
+    bad = np.flatnonzero(np.linalg.eigvalsh(covs).min(axis=1) <= 0.0)
+    if bad.size:
+        raise ValueError(f"{name}{where.format(bad[0])}: covariance is not positive definite")
 
 
 @dataclass(frozen=True)
@@ -105,8 +117,7 @@ class PipeObservation:
         if axis.ndim != 2 or axis.shape[1] != 3 or axis.shape[0] < 2:
             raise ValueError(f"axis_sensor: expected shape (N>=2, 3), got {axis.shape}")
         covs = _as_matrix("covariances", self.covariances, (axis.shape[0], 3, 3))
-        for i, cov in enumerate(covs):
-            _check_covariance(f"PipeObservation.covariances[{i}]", cov)
+        _check_covariances("PipeObservation.covariances", covs)
         if not (self.diameter_m > 0.0):
             raise ValueError(f"diameter_m: expected > 0, got {self.diameter_m}")
         object.__setattr__(self, "axis_sensor", axis)

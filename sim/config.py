@@ -71,7 +71,9 @@ class NetConfig(_Section):
     )
     bottom_above_seabed_m: float = Field(0.4, ge=0.0, description="gap under the panel, m")
     size_m: tuple[float, float] = Field((6.0, 3.0), description="panel width and height, m")
-    cell_size_m: float = Field(0.015, gt=0.0, description="square mesh cell side, m (seed 003: 1.5 cm)")
+    cell_size_m: float = Field(
+        0.015, gt=0.0, description="square mesh cell side, m (seed 003: 1.5 cm)"
+    )
     twine_diameter_m: float = Field(
         0.0025, gt=0.0, description="twine thickness, m (2-3 mm nylon aquaculture netting)"
     )
@@ -90,7 +92,9 @@ class SewerConfig(_Section):
     mouth_m: tuple[float, float] = Field(
         (11.5, 8.8), description="x, y of the open mouth; the pipe runs along +x from here, m"
     )
-    inner_diameter_m: float = Field(0.457, gt=0.0, description="inner diameter, m (seed 002: 18 inch)")
+    inner_diameter_m: float = Field(
+        0.457, gt=0.0, description="inner diameter, m (seed 002: 18 inch)"
+    )
     length_m: float = Field(9.0, gt=0.0, description="segment length, m")
     joint_spacing_m: float = Field(
         2.44, gt=0.0, description="spacing of the section joints, m (8 ft concrete pipe sections)"
@@ -98,7 +102,9 @@ class SewerConfig(_Section):
     ovality: float = Field(
         0.03, ge=0.0, lt=0.2, description="(Dmax - Dmin) / D of the cross-section (renderers)"
     )
-    defect_count: int = Field(4, ge=0, description="wall defects (crack, fracture, surface damage, deposit)")
+    defect_count: int = Field(
+        4, ge=0, description="wall defects (crack, fracture, surface damage, deposit)"
+    )
     defect_size_m: tuple[float, float] = Field((0.03, 0.15), description="range of defect sizes, m")
 
 
@@ -117,30 +123,43 @@ class WorldConfig(_Section):
 class TrajectoryConfig(_Section):
     """The mission plan: lawnmower survey with cross lines, net pass, in-pipe crawl."""
 
-    sample_rate_hz: float = Field(50.0, gt=0.0, description="rate of the ground-truth trajectory samples")
-    survey_altitude_m: float = Field(
-        2.0, ge=0.5, description="altitude over the mean seabed, m (seed 000: >= 1.5; seed 004: 2.3)"
+    sample_rate_hz: float = Field(
+        50.0, gt=0.0, description="rate of the ground-truth trajectory samples"
     )
-    survey_speed_m_s: float = Field(0.4, gt=0.0, description="survey speed, m/s (seed 000: SPARUS II 0.4)")
+    survey_altitude_m: float = Field(
+        2.0,
+        ge=0.5,
+        description="altitude over the mean seabed, m (seed 000: >= 1.5; seed 004: 2.3)",
+    )
+    survey_speed_m_s: float = Field(
+        0.4, gt=0.0, description="survey speed, m/s (seed 000: SPARUS II up to 0.4)"
+    )
     transit_speed_m_s: float = Field(0.5, gt=0.0, description="speed between legs, m/s")
     line_y_m: list[float] = Field(
         [0.0, 2.5, 5.0], description="y of the survey lines (alternating direction along x), m"
     )
-    line_x_m: tuple[float, float] = Field((-1.5, 9.5), description="x extent of the survey lines, m")
-    cross_x_m: list[float] = Field(
-        [8.0, 4.0], description="x of the cross lines (alternating direction along y): revisits, m"
+    line_x_m: tuple[float, float] = Field(
+        (-1.0, 9.5), description="x extent of the survey lines, m"
     )
-    cross_y_m: tuple[float, float] = Field((-1.0, 6.0), description="y extent of the cross lines, m")
-    net_standoff_m: float = Field(1.2, ge=0.3, description="distance to the net on the net pass, m")
-    net_approach_m: float = Field(2.2, ge=0.3, description="standoff where the net leg starts, m")
+    cross_x_m: list[float] = Field(
+        [8.0, 4.0, 2.0],
+        description="x of the cross lines (alternating direction along y): revisits, m",
+    )
+    cross_y_m: tuple[float, float] = Field(
+        (-0.8, 5.8), description="y extent of the cross lines, m"
+    )
+    net_standoff_m: float = Field(
+        1.7, ge=0.3, description="body to net on the net pass, m (the camera is 0.5 m closer)"
+    )
+    net_approach_m: float = Field(2.7, ge=0.3, description="standoff where the net leg starts, m")
     net_speed_m_s: float = Field(0.25, gt=0.0, description="speed along the net, m/s")
-    inpipe_length_m: float = Field(6.0, gt=0.0, description="distance crawled inside the sewer, m")
+    inpipe_length_m: float = Field(4.0, gt=0.0, description="distance crawled inside the sewer, m")
     inpipe_speed_m_s: float = Field(0.2, gt=0.0, description="crawler speed, m/s")
     inpipe_below_axis_m: float = Field(
         0.08, ge=0.0, description="crawler body centre below the pipe axis, m (rides on the invert)"
     )
     smoothing_s: float = Field(
-        1.5, gt=0.0, description="Gaussian smoothing of the plan in time: rounds corners, s"
+        2.0, gt=0.0, description="Gaussian smoothing of the plan in time: rounds corners, s"
     )
     roll_pitch_amplitude_rad: float = Field(
         _deg(1.0), ge=0.0, description="amplitude of the slow roll/pitch oscillation (swell), rad"
@@ -156,7 +175,9 @@ class NavigationConfig(_Section):
 
     rate_hz: float = Field(10.0, gt=0.0, description="DVL ping, AHRS, depth and DR output rate")
     dvl_noise_m_s: float = Field(
-        0.005, ge=0.0, description="DVL velocity white noise per axis and ping, m/s (SeaPilot class)"
+        0.005,
+        ge=0.0,
+        description="DVL velocity white noise per axis and ping, m/s (SeaPilot class)",
     )
     dvl_scale_error: float = Field(
         0.004, description="DVL velocity scale error (fixed), fraction (SeaPilot: +-0.4 %)"
@@ -171,7 +192,9 @@ class NavigationConfig(_Section):
         1e-6, ge=0.0, description="gyro bias random walk, rad/s/sqrt(s)"
     )
     gyro_arw_rad_s_rthz: float = Field(
-        _deg(0.0035), ge=0.0, description="gyro angle random walk, rad/s/sqrt(Hz) (VN-100: 0.0035 deg/s/rtHz)"
+        _deg(0.0035),
+        ge=0.0,
+        description="gyro angle random walk, rad/s/sqrt(Hz) (VN-100: 0.0035 deg/s/rtHz)",
     )
     heading_bias_rad: float = Field(
         _deg(1.0), description="AHRS magnetic heading bias (fixed), rad"
@@ -182,7 +205,9 @@ class NavigationConfig(_Section):
     )
     heading_noise_rad: float = Field(_deg(0.3), ge=0.0, description="AHRS heading white noise, rad")
     heading_sigma_rad: float = Field(
-        _deg(2.0), gt=0.0, description="heading accuracy the DR covariance assumes, rad (VN-100: 2 deg)"
+        _deg(2.0),
+        gt=0.0,
+        description="heading accuracy the DR covariance assumes, rad (VN-100: 2 deg)",
     )
     heading_time_constant_s: float = Field(
         60.0, gt=0.0, description="complementary filter: gyro short-term, compass over this long, s"
@@ -191,7 +216,9 @@ class NavigationConfig(_Section):
         _deg(0.1), gt=0.0, description="AHRS roll/pitch noise, rad (VN-100: 0.1 deg pitch/roll)"
     )
     depth_noise_m: float = Field(
-        0.01, gt=0.0, description="depth sensor noise, m (Bar30: 2 mm resolution, ~1 cm in practice)"
+        0.01,
+        gt=0.0,
+        description="depth sensor noise, m (Bar30: 2 mm resolution, ~1 cm in practice)",
     )
     dropout_noise_m_s: float = Field(
         0.1, gt=0.0, description="velocity uncertainty when the DVL has lost bottom lock, m/s"
@@ -212,7 +239,8 @@ class OracleSensorConfig(_Section):
     enabled: bool = Field(True, description="emit this oracle's observations")
     rate_hz: float = Field(2.0, gt=0.0, description="detector frame rate")
     model: Literal["pinhole", "sonar", "lidar"] = Field(
-        "pinhole", description="FOV shape: pinhole frustum (optical frame), sonar wedge or lidar band (FLU)"
+        "pinhole",
+        description="FOV shape: pinhole frustum (optical frame), sonar wedge or lidar band (FLU)",
     )
     fov_h_rad: float = Field(_deg(60.0), gt=0.0, description="horizontal field of view, rad")
     fov_v_rad: float = Field(_deg(45.0), gt=0.0, description="vertical field of view, rad")
@@ -228,13 +256,22 @@ class OracleSensorConfig(_Section):
     range_sigma_per_m2: float = Field(
         0.0028, ge=0.0, description="range noise growing with range squared, 1/m (stereo)"
     )
-    elevation_sigma_rad: float = Field(0.0, ge=0.0, description="elevation noise (sonar ambiguity), rad")
-    pipe_sample_spacing_m: float = Field(0.1, gt=0.0, description="spacing of the pipe axis samples, m")
-    pipe_min_length_m: float = Field(0.3, gt=0.0, description="shortest visible pipe piece reported, m")
+    elevation_sigma_rad: float = Field(
+        0.0, ge=0.0, description="elevation noise (sonar ambiguity), rad"
+    )
+    diameter_sigma: float = Field(
+        0.05, ge=0.0, description="relative noise of a reported pipe diameter"
+    )
+    pipe_sample_spacing_m: float = Field(
+        0.1, gt=0.0, description="spacing of the pipe axis samples, m"
+    )
+    pipe_min_length_m: float = Field(
+        0.3, gt=0.0, description="shortest visible pipe piece reported, m"
+    )
     plane_normal_sigma_rad: float = Field(0.02, gt=0.0, description="net plane normal noise, rad")
     plane_distance_sigma_m: float = Field(0.02, gt=0.0, description="net plane distance noise, m")
     plane_min_fraction: float = Field(
-        0.3, gt=0.0, le=1.0, description="fraction of the panel that must be in view"
+        0.3, gt=0.0, le=1.0, description="fraction of the view the panel must fill"
     )
 
 
@@ -249,10 +286,19 @@ def _sonar() -> OracleSensorConfig:
     # Seed 001: M1200d mode 130 x 20 deg, 0.1-10 m, 10 Hz pings (detector at 5 Hz); elevation is
     # unknown inside the 20 deg aperture: uniform -> sigma = aperture / sqrt(12).
     return OracleSensorConfig(
-        rate_hz=5.0, model="sonar", fov_h_rad=_deg(130.0), fov_v_rad=_deg(20.0), range_m=(0.1, 10.0),
-        point_kinds=[], sigma0_m=0.02, angular_sigma_rad=_deg(0.5), range_sigma_per_m2=0.0,
-        range_sigma_per_m=0.002, elevation_sigma_rad=_deg(20.0) / math.sqrt(12.0),
-        pipe_sample_spacing_m=0.25, pipe_min_length_m=0.5,
+        rate_hz=5.0,
+        model="sonar",
+        fov_h_rad=_deg(130.0),
+        fov_v_rad=_deg(20.0),
+        range_m=(0.1, 10.0),
+        point_kinds=[],
+        sigma0_m=0.02,
+        angular_sigma_rad=_deg(0.5),
+        range_sigma_per_m2=0.0,
+        range_sigma_per_m=0.002,
+        elevation_sigma_rad=_deg(20.0) / math.sqrt(12.0),
+        pipe_sample_spacing_m=0.25,
+        pipe_min_length_m=0.5,
     )
 
 
@@ -260,18 +306,34 @@ def _camera() -> OracleSensorConfig:
     # Seed 003: monocular hole localisation from the known 1.5 cm mesh scale: depth error a few
     # percent of range.
     return OracleSensorConfig(
-        rate_hz=2.0, fov_h_rad=_deg(80.0), fov_v_rad=_deg(64.0), range_m=(0.3, 3.0),
-        point_kinds=["hole"], pipes=False, planes=True, sigma0_m=0.01, angular_sigma_rad=0.003,
-        range_sigma_per_m=0.04, range_sigma_per_m2=0.0,
+        rate_hz=2.0,
+        fov_h_rad=_deg(80.0),
+        fov_v_rad=_deg(64.0),
+        range_m=(0.3, 3.0),
+        point_kinds=["hole"],
+        pipes=False,
+        planes=True,
+        sigma0_m=0.01,
+        angular_sigma_rad=0.003,
+        range_sigma_per_m=0.04,
+        range_sigma_per_m2=0.0,
     )
 
 
 def _lidar() -> OracleSensorConfig:
     # Seed 002 / VLP-16: 360 x 30 deg, +-3 cm per return; features fitted to many returns.
     return OracleSensorConfig(
-        rate_hz=5.0, model="lidar", fov_h_rad=2.0 * math.pi, fov_v_rad=_deg(30.0),
-        range_m=(0.3, 8.0), point_kinds=["defect"], sigma0_m=0.015, angular_sigma_rad=0.0,
-        range_sigma_per_m2=0.0, range_sigma_per_m=0.002, pipe_sample_spacing_m=0.2,
+        rate_hz=5.0,
+        model="lidar",
+        fov_h_rad=2.0 * math.pi,
+        fov_v_rad=_deg(30.0),
+        range_m=(0.3, 8.0),
+        point_kinds=["defect"],
+        sigma0_m=0.015,
+        angular_sigma_rad=0.0,
+        range_sigma_per_m2=0.0,
+        range_sigma_per_m=0.002,
+        pipe_sample_spacing_m=0.2,
     )
 
 
@@ -280,13 +342,23 @@ class OracleConfig(_Section):
     positives, on ``mission.topics.oracle_prefix + '/' + sensor``."""
 
     enabled: bool = Field(True, description="write oracle observation topics")
-    miss_probability: float = Field(0.1, ge=0.0, lt=1.0, description="chance a visible landmark is missed")
-    false_positive_rate: float = Field(
-        0.05, ge=0.0, description="false detections per true detection (and per frame seeing nothing)"
+    miss_probability: float = Field(
+        0.1, ge=0.0, lt=1.0, description="chance a visible landmark is missed"
     )
+    false_positive_rate: float = Field(
+        0.05,
+        ge=0.0,
+        description="false detections per true detection in view (Poisson)",
+    )
+    valve_type_error: float = Field(
+        0.05, ge=0.0, le=1.0, description="chance a valve is reported with the wrong type"
+    )
+    axis_sigma_rad: float = Field(0.05, ge=0.0, description="noise of a reported valve axis, rad")
     stereo: OracleSensorConfig = Field(_stereo(), description="downward stereo (seed 000)")
     sonar: OracleSensorConfig = Field(_sonar(), description="forward-looking sonar (seed 001)")
-    camera: OracleSensorConfig = Field(_camera(), description="forward camera on the net (seed 003)")
+    camera: OracleSensorConfig = Field(
+        _camera(), description="forward camera on the net (seed 003)"
+    )
     lidar: OracleSensorConfig = Field(_lidar(), description="LiDAR in the sewer (seed 002)")
 
 
@@ -298,7 +370,8 @@ class DvlDropoutFault(_Section):
 
     enabled: bool = Field(False, description="inject DVL bottom-lock losses")
     windows_s: list[tuple[float, float]] = Field(
-        [(70.0, 15.0), (150.0, 10.0)], description="(start, duration) of each loss, s from mission start"
+        [(70.0, 15.0), (150.0, 10.0)],
+        description="(start, duration) of each loss, s from mission start",
     )
 
 
@@ -306,8 +379,12 @@ class FrameFault(_Section):
     """Dropped and duplicated sensor / oracle frames."""
 
     enabled: bool = Field(False, description="drop and duplicate frames")
-    drop_probability: float = Field(0.05, ge=0.0, le=1.0, description="chance a frame is not written")
-    duplicate_probability: float = Field(0.03, ge=0.0, le=1.0, description="chance a frame is written twice")
+    drop_probability: float = Field(
+        0.05, ge=0.0, le=1.0, description="chance a frame is not written"
+    )
+    duplicate_probability: float = Field(
+        0.03, ge=0.0, le=1.0, description="chance a frame is written twice"
+    )
 
 
 class JitterFault(_Section):
@@ -322,7 +399,9 @@ class ClutterFault(_Section):
 
     enabled: bool = Field(False, description="add clutter detections")
     per_frame: float = Field(0.3, ge=0.0, description="mean random false detections per frame")
-    objects: int = Field(3, ge=0, description="persistent spurious objects (debris) in the pipe field")
+    objects: int = Field(
+        3, ge=0, description="persistent spurious objects (debris) in the pipe field"
+    )
 
 
 class HeadingJumpFault(_Section):
@@ -354,7 +433,9 @@ class SimConfig(_Section):
     )
     world: WorldConfig = Field(WorldConfig(), description="ground-truth world")
     trajectory: TrajectoryConfig = Field(TrajectoryConfig(), description="mission plan")
-    navigation: NavigationConfig = Field(NavigationConfig(), description="navigation sensors and DR")
+    navigation: NavigationConfig = Field(
+        NavigationConfig(), description="navigation sensors and DR"
+    )
     oracle: OracleConfig = Field(OracleConfig(), description="oracle observations")
     faults: FaultsConfig = Field(FaultsConfig(), description="switchable faults")
     previews: bool = Field(True, description="write preview PNGs")

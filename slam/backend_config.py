@@ -14,7 +14,9 @@ class KeyframeConfig(BaseModel):
 
     model_config = _STRICT
 
-    distance_m: float = Field(0.5, gt=0.0, description="translation since the last keyframe, metres")
+    distance_m: float = Field(
+        0.5, gt=0.0, description="translation since the last keyframe, metres"
+    )
     angle_rad: float = Field(0.2, gt=0.0, description="rotation since the last keyframe, radians")
     interval_s: float = Field(2.0, gt=0.0, description="time since the last keyframe, seconds")
 
@@ -35,7 +37,9 @@ class DeadReckoningConfig(BaseModel):
         description="prior on the first keyframe: rx ry rz (rad) then x y z (m)",
     )
     absolute_tolerance_s: float = Field(
-        0.1, gt=0.0, description="an absolute measurement attaches to a keyframe this close, seconds"
+        0.1,
+        gt=0.0,
+        description="an absolute measurement attaches to a keyframe this close, seconds",
     )
 
 
@@ -47,12 +51,16 @@ class FactorsConfig(BaseModel):
     robust_kernel: Literal["huber", "cauchy", "none"] = Field(
         "huber", description="robust kernel on landmark factors: huber, cauchy or none"
     )
-    robust_k: float = Field(1.345, gt=0.0, description="robust kernel threshold, in whitened sigmas")
+    robust_k: float = Field(
+        1.345, gt=0.0, description="robust kernel threshold, in whitened sigmas"
+    )
     use_depth: bool = Field(True, description="add depth (world z) factors at keyframes")
     use_attitude: bool = Field(True, description="add roll/pitch (gravity direction) factors")
     use_position_fixes: bool = Field(True, description="add USBL/GNSS position factors")
     node_on_line_sigma_m: float = Field(
-        0.01, gt=0.0, description="how far a pipe node (elbow, tee, valve, end) may sit off its run's axis, m"
+        0.01,
+        gt=0.0,
+        description="how far a pipe node (elbow, tee, valve, end) may sit off its run's axis, m",
     )
     hole_on_plane_sigma_m: float = Field(
         0.02, gt=0.0, description="how far a net hole may sit off its panel's plane, m"
@@ -62,6 +70,12 @@ class FactorsConfig(BaseModel):
     )
     run_gauge_sigma_rad: float = Field(
         3.0, gt=0.0, description="weak prior fixing a run's free rotation about its own axis, rad"
+    )
+    run_prior_sigma_m: float = Field(
+        2.0, gt=0.0, description="weak prior on a run's position across its axis, m"
+    )
+    run_prior_sigma_rad: float = Field(
+        0.5, gt=0.0, description="weak prior on a run's axis direction (tilt), rad"
     )
     max_pipe_samples: int = Field(
         8, ge=2, description="a pipe observation's axis is resampled to at most this many samples"
@@ -74,31 +88,63 @@ class AssociationConfig(BaseModel):
     model_config = _STRICT
 
     gate_probability: float = Field(
-        0.99, gt=0.0, lt=1.0, description="chi-square gate on the Mahalanobis distance (probability)"
+        0.99,
+        gt=0.0,
+        lt=1.0,
+        description="chi-square gate on the Mahalanobis distance (probability)",
     )
     confirm_count: int = Field(
         2, ge=1, description="keyframes a new landmark must be seen in before it enters the graph"
     )
     confirm_check_every: int = Field(
-        5, ge=1, description="every K keyframes, drop candidates older than K seen fewer than confirm_count"
+        5,
+        ge=1,
+        description="every K keyframes, drop candidates older than K seen fewer than confirm_count",
+    )
+    track_sigma_floor_m: float = Field(
+        0.05,
+        gt=0.0,
+        description="a track's fused position sigma never drops below this in gating (its "
+        "estimate also carries pose errors that fusion does not model), m",
     )
     pipe_max_angle_rad: float = Field(
-        0.17, gt=0.0, description="largest angle between a pipe observation and its run, radians"
+        0.5, gt=0.0, description="largest angle between a pipe observation and its run, radians"
+    )
+    run_confirm_direction_sigma_rad: float = Field(
+        0.05,
+        gt=0.0,
+        description="a candidate run enters the graph once its direction sigma is below this, rad",
+    )
+    max_pending: int = Field(
+        30, ge=1, description="observations a candidate landmark buffers at most (the latest)"
+    )
+    run_direction_sigma_floor_rad: float = Field(
+        0.03, gt=0.0, description="a run's direction sigma never drops below this in gating, rad"
     )
     pipe_max_gap_m: float = Field(
-        0.5, ge=0.0, description="largest gap along the axis between a pipe observation and its run, m"
+        0.5,
+        ge=0.0,
+        description="largest gap along the axis between a pipe observation and its run, m",
     )
     loop_gap_keyframes: int = Field(
-        30, ge=1, description="an association to a landmark unseen for this many keyframes closes a loop"
+        30,
+        ge=1,
+        description="an association to a landmark unseen for this many keyframes closes a loop",
     )
     pcm_window_keyframes: int = Field(
-        10, ge=1, description="loop-closing associations wait this many keyframes for consistent support"
+        10,
+        ge=1,
+        description="loop-closing associations wait this many keyframes for consistent support",
     )
     pcm_min_landmarks: int = Field(
-        2, ge=1, description="distinct landmarks a consistent loop closure needs (or pcm_min_frames)"
+        2,
+        ge=1,
+        description="distinct landmarks a consistent loop closure needs (or pcm_min_frames)",
     )
     pcm_min_frames: int = Field(
-        3, ge=1, description="keyframes a single-landmark loop closure needs to be seen consistently in"
+        3,
+        ge=1,
+        description="keyframes a single-landmark loop closure needs to be seen consistently in",
     )
     pcm_probability: float = Field(
         0.99, gt=0.0, lt=1.0, description="chi-square probability of the pairwise consistency test"
@@ -107,8 +153,11 @@ class AssociationConfig(BaseModel):
         3, ge=1, description="keyframes after which a new landmark factor's residual is checked"
     )
     residual_probability: float = Field(
-        0.9999, gt=0.0, lt=1.0, description="a factor whose whitened residual exceeds this chi-square "
-        "quantile is a wrong association and is removed"
+        0.9999,
+        gt=0.0,
+        lt=1.0,
+        description="a factor whose whitened residual exceeds this chi-square "
+        "quantile is a wrong association and is removed",
     )
 
 
@@ -117,12 +166,21 @@ class SolverConfig(BaseModel):
 
     model_config = _STRICT
 
-    relinearize_threshold: float = Field(0.01, gt=0.0, description="iSAM2 relinearisation threshold")
-    relinearize_skip: int = Field(1, ge=1, description="iSAM2 checks relinearisation every n updates")
+    relinearize_threshold: float = Field(
+        0.01, gt=0.0, description="iSAM2 relinearisation threshold of keyframe poses (m, rad)"
+    )
+    landmark_relinearize_threshold: float = Field(
+        0.02, gt=0.0, description="iSAM2 relinearisation threshold of landmarks (m, rad)"
+    )
+    relinearize_skip: int = Field(
+        1, ge=1, description="iSAM2 checks relinearisation every n updates"
+    )
     marginals_every: int = Field(
         10, ge=1, description="landmark marginal covariances are refreshed every n keyframes"
     )
-    batch_refinement: bool = Field(True, description="Levenberg-Marquardt from the iSAM2 estimate at the end")
+    batch_refinement: bool = Field(
+        True, description="Levenberg-Marquardt from the iSAM2 estimate at the end"
+    )
     batch_max_iterations: int = Field(50, ge=1, description="Levenberg-Marquardt iteration limit")
 
 

@@ -145,30 +145,34 @@ def pipe_error(
     world_T_body: gtsam.Pose3,
     world_T_line: gtsam.Pose3,
     want_jacobians: bool = False,
+    skew_samples: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
     """Whitened point-to-line residuals (2N,) of body samples against a run, with Jacobians.
 
     ``weights`` are (N, 2, 2) whitening matrices of the cross-axis residuals. The residual of
     sample i is ``W_i P q_i`` with ``q_i = line_R^T (body_R p_i + body_t - line_t)`` and ``P``
     keeping x, y. Jacobians (2N, 6) are with respect to the body pose and the line pose.
+    ``skew_samples`` (N, 3, 3), ``skew(samples_body)``, may be passed precomputed.
     """
-    R_x, t_x = world_T_body.rotation().matrix(), np.asarray(world_T_body.translation())
-    R_l, t_l = world_T_line.rotation().matrix(), np.asarray(world_T_line.translation())
-    q = (samples_body @ R_x.T + t_x - t_l) @ R_l  # (N, 3) samples in the line frame
-    residual = np.einsum("nij,nj->ni", weights, q[:, :2]).reshape(-1)
+    R_x, t_x = world_T_body.rotation().matrix(), world_T_body.translation()
+    R_l, t_l = world_T_line.rotation().matrix(), world_T_line.translation()
+    q = (samples_body @ R_x.T + (t_x - t_l)) @ R_l  # (N, 3) samples in the line frame
+    residual = (weights @ q[:, :2, None]).reshape(-1)
     if not want_jacobians:
         return residual, None, None
     n = samples_body.shape[0]
-    line_R_body = R_l.T @ R_x
-    dq_dx = np.empty((n, 3, 6))
-    dq_dx[:, :, :3] = -np.einsum("ij,njk->nik", line_R_body, skew(samples_body))
-    dq_dx[:, :, 3:] = line_R_body
-    dq_dl = np.empty((n, 3, 6))
-    dq_dl[:, :, :3] = skew(q)
-    dq_dl[:, :, 3:] = -np.eye(3)
-    J_x = np.einsum("nij,njk->nik", weights, dq_dx[:, :2]).reshape(2 * n, 6)
-    J_l = np.einsum("nij,njk->nik", weights, dq_dl[:, :2]).reshape(2 * n, 6)
-    return residual, J_x, J_l
+    cross_R_body = (R_l.T @ R_x)[:2]  # the two cross-axis rows of line_R_body
+    if skew_samples is None:
+        skew_samples = skew(samples_body)
+    dq_dx = np.empty((n, 2, 6))
+    dq_dx[:, :, :3] = -(cross_R_body @ skew_samples)
+    dq_dx[:, :, 3:] = cross_R_body
+    # Rows x, y of [[q]x, -I]: d q / d line perturbation.
+    dq_dl = np.zeros((n, 2, 6))
+    dq_dl[:, 0, 1], dq_dl[:, 0, 2] = -q[:, 2], q[:, 1]
+    dq_dl[:, 1, 0], dq_dl[:, 1, 2] = q[:, 2], -q[:, 0]
+    dq_dl[:, 0, 3] = dq_dl[:, 1, 4] = -1.0
+    return residual, (weights @ dq_dx).reshape(2 * n, 6), (weights @ dq_dl).reshape(2 * n, 6)
 
 
 def pipe_factor(
@@ -181,6 +185,7 @@ def pipe_factor(
     """One factor for one pipe observation: 2 point-to-line residuals per axis sample."""
     samples_body = np.asarray(samples_body, dtype=float)
     weights = np.asarray(weights, dtype=float)
+    skew_samples = skew(samples_body)
 
     def error(factor: gtsam.CustomFactor, values: gtsam.Values, H: list | None) -> np.ndarray:
         residual, J_x, J_l = pipe_error(
@@ -189,6 +194,7 @@ def pipe_factor(
             values.atPose3(factor.keys()[0]),
             values.atPose3(factor.keys()[1]),
             want_jacobians=H is not None,
+            skew_samples=skew_samples,
         )
         if H is not None:
             H[0], H[1] = J_x, J_l
@@ -198,10 +204,20 @@ def pipe_factor(
     return gtsam.CustomFactor(noise, [pose_key, run_key], error)
 
 
-def run_gauge_prior(run_key: int, world_T_line: gtsam.Pose3, config: FactorsConfig) -> gtsam.PriorFactorPose3:
-    """Weak prior on the two unobservable directions of a run (about and along its axis)."""
+def run_gauge_prior(
+    run_key: int, world_T_line: gtsam.Pose3, config: FactorsConfig
+) -> gtsam.PriorFactorPose3:
+    """Weak prior on a run: it fixes the two unobservable directions (about and along its
+    axis) and keeps the four observable ones well conditioned while few samples see them."""
     sigmas = np.array(
-        [_FREE_SIGMA, _FREE_SIGMA, config.run_gauge_sigma_rad, _FREE_SIGMA, _FREE_SIGMA, config.run_gauge_sigma_m]
+        [
+            config.run_prior_sigma_rad,
+            config.run_prior_sigma_rad,
+            config.run_gauge_sigma_rad,
+            config.run_prior_sigma_m,
+            config.run_prior_sigma_m,
+            config.run_gauge_sigma_m,
+        ]
     )
     return gtsam.PriorFactorPose3(run_key, world_T_line, gtsam.noiseModel.Diagonal.Sigmas(sigmas))
 
@@ -235,7 +251,10 @@ def node_on_line_factor(point_key: int, run_key: int, sigma_m: float) -> gtsam.C
 
     def error(factor: gtsam.CustomFactor, values: gtsam.Values, H: list | None) -> np.ndarray:
         residual, J_p, J_l = node_on_line_error(
-            values.atPoint3(factor.keys()[0]), values.atPose3(factor.keys()[1]), sigma_m, H is not None
+            values.atPoint3(factor.keys()[0]),
+            values.atPose3(factor.keys()[1]),
+            sigma_m,
+            H is not None,
         )
         if H is not None:
             H[0], H[1] = J_p, J_l

@@ -43,7 +43,8 @@ def ground_truth() -> LandmarkMap:
             PipeRun("r1", np.array([10.0, 0, 0]), np.array([10.0, 10, 0]), 0.2,
                     PipeEnd.ELBOW, PipeEnd.END),
         ],
-        planes=[NetPanel("n0", np.array([1.0, 0, 0]), 5.0)],
+        planes=[NetPanel("n0", np.array([1.0, 0, 0]), 5.0, center_world=np.array([5.0, 1, 0]),
+                         size_m=(2.0, 2.0))],
     )
 
 
@@ -107,7 +108,8 @@ def test_pipe_runs(result):
     assert pipes["lateral_err_m"]["max"] == pytest.approx(3 * math.tan(FIVE_DEG))
     # s1 has a cut end: only s0 against r0 has a length error.
     assert pipes["length_err_m"] == pytest.approx(
-        {"count": 1, "rmse": 0.15, "mean": 0.15, "median": 0.15, "max": 0.15}
+        {"count": 1, "rmse": 0.15, "mean": 0.15, "median": 0.15, "std": 0.0, "min": 0.15,
+         "max": 0.15}
     )
     assert pipes["diameter_err_m"]["max"] == pytest.approx(0.05)
     assert pipes["coverage"] == pytest.approx((9.85 + 6.0) / 20.0)
@@ -117,7 +119,10 @@ def test_panels_compare_sign_free(result):
     panels = result["panels"]
     assert panels["tp"] == 1
     assert panels["normal_err_deg"]["mean"] == pytest.approx(2.0)
-    assert panels["distance_err_m"]["mean"] == pytest.approx(0.1)
+    # The true centre (5, 1, 0) against the plane n = (cos 2deg, sin 2deg, 0), d = 5.1.
+    two = math.radians(2)
+    expected = 5.1 - 5 * math.cos(two) - math.sin(two)
+    assert panels["distance_err_m"]["mean"] == pytest.approx(expected)
 
 
 def test_seed000_table(result):
@@ -157,3 +162,45 @@ def test_empty_sides_and_missing_gate():
     config = EvaluationConfig(map_gate_m={"valve": 0.5})
     with pytest.raises(ValueError, match="no gate for class 'elbow'"):
         evaluate_map(estimate(), gt, config)
+
+
+def test_transform_map_keeps_errors_and_moves_planes():
+    from scipy.spatial.transform import Rotation
+
+    from eval.map_metrics import transform_map
+
+    ref_T_est = np.eye(4)
+    ref_T_est[:3, :3] = Rotation.from_euler("z", 90, degrees=True).as_matrix()
+    ref_T_est[:3, 3] = [1.0, 2.0, 3.0]
+    moved_gt = transform_map(ground_truth(), ref_T_est)
+    assert moved_gt.planes[0].distance_m == pytest.approx(7.0)  # n (0,1,0) . (1,7,3)
+    assert np.allclose(moved_gt.points[0].attributes["axis_world"], [0.0, 1.0, 0.0])
+    moved = evaluate_map(transform_map(estimate(), ref_T_est), moved_gt)
+    original = evaluate_map(estimate(), ground_truth())
+    for section, key in (("valve", "position_rmse_m"), ("valve", "axis_err_deg"),
+                         ("valve", "nees_mean"), ("hole", "size_err_m")):
+        assert moved["map"][section][key] == pytest.approx(original["map"][section][key])
+    for section, key in (("pipes", "direction_err_deg"), ("pipes", "length_err_m"),
+                         ("panels", "distance_err_m"), ("panels", "normal_err_deg")):
+        assert moved[section][key] == pytest.approx(original[section][key])
+    scaled = transform_map(estimate(), np.eye(4), scale=2.0)
+    assert scaled.pipe_runs[0].length_m == pytest.approx(2 * estimate().pipe_runs[0].length_m)
+
+
+def test_collinear_runs_pair_by_overlap():
+    # Two runs on one line, joined at a valve: both estimates lie on both lines.
+    gt = LandmarkMap(pipe_runs=[
+        PipeRun("first", np.zeros(3), np.array([2.3, 0, 0]), 0.2, PipeEnd.END, PipeEnd.VALVE),
+        PipeRun("second", np.array([2.3, 0, 0]), np.array([4.2, 0, 0]), 0.2, PipeEnd.VALVE,
+                PipeEnd.TEE),
+    ])
+    est = LandmarkMap(pipe_runs=[
+        PipeRun("b", np.array([2.25, 0.0, 0]), np.array([4.25, 0.0, 0]), 0.2, PipeEnd.VALVE,
+                PipeEnd.TEE),
+        PipeRun("a", np.array([0.05, 0.0, 0]), np.array([2.35, 0.0, 0]), 0.2, PipeEnd.END,
+                PipeEnd.VALVE),
+    ])
+    pipes = evaluate_map(est, gt)["pipes"]
+    assert sorted(pipes["pairs"]) == [["a", "first"], ["b", "second"]]
+    assert pipes["length_err_m"]["max"] == pytest.approx(0.1)
+    assert pipes["duplicates"] == 0

@@ -18,7 +18,7 @@ ALBEDO[LabelClass.VALVE] = (0.55, 0.56, 0.58)
 ALBEDO[LabelClass.ELBOW] = (0.95, 0.55, 0.06)
 ALBEDO[LabelClass.TEE] = (0.95, 0.55, 0.06)
 ALBEDO[LabelClass.PIPE_END] = (0.90, 0.60, 0.08)
-ALBEDO[LabelClass.NET] = (0.10, 0.11, 0.12)
+ALBEDO[LabelClass.NET] = (0.05, 0.055, 0.06)
 ALBEDO[LabelClass.SEWER_WALL] = (0.55, 0.53, 0.50)
 ALBEDO[LabelClass.SEWER_JOINT] = (0.30, 0.29, 0.27)
 ALBEDO[LabelClass.DEFECT] = (0.25, 0.22, 0.18)
@@ -33,33 +33,42 @@ TEXTURE[LabelClass.NET] = 0.05
 TEXTURE[[LabelClass.SEWER_WALL, LabelClass.SEWER_JOINT, LabelClass.DEFECT]] = 0.25
 
 # Acoustic backscatter strength at normal incidence (0-1) and the exponent of its fall-off
-# with the incidence angle: sand follows Lambert's law (cos^2); smooth pipes and valve bodies
-# are near-specular (high exponent) but strong, which gives the bright pipe crest of FLS images.
+# with the incidence angle: rough surfaces scatter diffusely (Lambert); smooth pipes and valve
+# bodies are near-specular (high exponent) but strong: the bright pipe crest of FLS images.
+# Sand is given cos^1: the footprint spread in the sonar model already carries one cosine.
 REFLECTIVITY = np.zeros(len(LabelClass))
-REFLECTIVITY[LabelClass.SEABED] = 0.25
+REFLECTIVITY[LabelClass.SEABED] = 0.35
 REFLECTIVITY[LabelClass.ROCK] = 0.6
 REFLECTIVITY[[LabelClass.PIPE, LabelClass.ELBOW, LabelClass.TEE, LabelClass.PIPE_END]] = 1.0
 REFLECTIVITY[LabelClass.VALVE] = 1.0
 REFLECTIVITY[LabelClass.NET] = 0.3
-FALLOFF = np.full(len(LabelClass), 2.0)
+FALLOFF = np.full(len(LabelClass), 1.0)
 FALLOFF[[LabelClass.PIPE, LabelClass.ELBOW, LabelClass.TEE, LabelClass.VALVE]] = 4.0
 
 _rng = np.random.default_rng(20_240_611)  # fixed: the texture is part of the world, not noise
-_WAVES = _rng.normal(size=(12, 3))
+_N_WAVES = 10
+_WAVES = _rng.normal(size=(_N_WAVES, 3))
 _WAVES /= np.linalg.norm(_WAVES, axis=1, keepdims=True)
-_PHASES = _rng.uniform(0.0, 2.0 * np.pi, 12)
-_OCTAVES = 2.0 ** (np.arange(12) % 4)
+_PHASES = _rng.uniform(0.0, 2.0 * np.pi, _N_WAVES).astype(np.float32)
+# Wavelengths spread over two octaves with random directions: no visible lattice.
+_OCTAVES = (2.0 ** _rng.uniform(-1.0, 1.0, _N_WAVES)).astype(np.float32)
+_NORM = np.float32(2.2 / np.sqrt(np.sum(1.0 / _OCTAVES**2)))
 
 
 def pattern(points: np.ndarray, wavelength_m: float) -> np.ndarray:
-    """A smooth zero-mean pattern in about [-1, 1] at the world points (N, 3), with features
-    of about ``wavelength_m`` and finer octaves."""
-    k = 2.0 * np.pi / wavelength_m
-    phase = (points @ _WAVES.T) * (k * _OCTAVES) + _PHASES
-    return (np.sin(phase) / _OCTAVES).sum(axis=1) / np.sum(1.0 / _OCTAVES) * 2.0
+    """A smooth zero-mean pattern (standard deviation about 0.55) at the world points (N, 3),
+    with features of about ``wavelength_m`` and a finer octave.
+
+    A sum of plane waves in float32: the phase loses precision far from the origin, which only
+    changes the pattern, not its statistics.
+    """
+    k = np.float32(2.0 * np.pi / wavelength_m)
+    directions = (_WAVES * (k * _OCTAVES)[:, None]).astype(np.float32)
+    phase = np.asarray(points, np.float32) @ directions.T + _PHASES
+    return (np.sin(phase) @ (1.0 / _OCTAVES)) * _NORM / np.float32(np.sqrt(_N_WAVES))
 
 
 def surface_colour(points: np.ndarray, label: np.ndarray) -> np.ndarray:
-    """Albedo (N, 3) of surface points with their class's texture (fine grain plus blotches)."""
-    grain = pattern(points, 0.03) * 0.6 + pattern(points * 0.23, 0.3) * 0.4
-    return np.clip(ALBEDO[label] * (1.0 + 1.5 * TEXTURE[label] * grain)[:, None], 0.0, 1.0)
+    """Albedo (N, 3) of surface points with their class's texture (blotches of about 8 cm)."""
+    blotches = pattern(points, 0.08)
+    return np.clip(ALBEDO[label] * (1.0 + 2.0 * TEXTURE[label] * blotches)[:, None], 0.0, 1.0)

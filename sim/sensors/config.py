@@ -17,14 +17,15 @@ class _Section(BaseModel):
 
 
 class WaterOpticsConfig(_Section):
-    """Light in water, shared by the stereo rig and the camera (coastal water, Jerlov type 1C)."""
+    """Light in water, shared by the stereo rig and the camera."""
 
     attenuation_rgb_per_m: tuple[float, float, float] = Field(
-        (0.45, 0.10, 0.16),
-        description="beam attenuation of red, green, blue, 1/m (coastal water: red dies first)",
+        (0.25, 0.07, 0.09),
+        description="beam attenuation of red, green, blue, 1/m (clear coastal water, as seed "
+        "000's Mediterranean trials: red dies first)",
     )
     backscatter_rgb: tuple[float, float, float] = Field(
-        (0.06, 0.22, 0.26), description="veiling light (haze) colour at infinite range, 0-1"
+        (0.05, 0.12, 0.14), description="veiling light (haze) colour at infinite range, 0-1"
     )
 
 
@@ -38,7 +39,9 @@ class StereoConfig(_Section):
     width_px: int = Field(960, gt=0, description="decimated image width, pixels (seed 000)")
     height_px: int = Field(720, gt=0, description="decimated image height, pixels (seed 000)")
     focal_px: float = Field(
-        752.75, gt=0.0, description="focal length at 960x720, pixels (seed 000: 1505.5 at 1920x1440)"
+        752.75,
+        gt=0.0,
+        description="focal length at 960x720, pixels (seed 000: 1505.5 at 1920x1440)",
     )
     baseline_m: float = Field(
         0.12,
@@ -46,7 +49,7 @@ class StereoConfig(_Section):
         description="stereo baseline, m (seed 000 does not state it; a typical AUV rig value)",
     )
     pixel_stride: int = Field(
-        3,
+        4,
         ge=1,
         description="cast one ray every n-th pixel in u and v, standing in for the voxel-grid "
         "downsampling of seed 000 (gives 20-40k points at 1.5 m like the real clouds)",
@@ -118,7 +121,7 @@ class SonarConfig(_Section):
     tvg_residual_db_per_m: float = Field(
         -0.6, description="uncompensated gain slope of the TVG, dB/m (darker far field)"
     )
-    gain: float = Field(3.0, gt=0.0, description="linear gain before the 8-bit log compression")
+    gain: float = Field(40.0, gt=0.0, description="linear gain before the 8-bit log compression")
 
 
 class LidarConfig(_Section):
@@ -148,7 +151,7 @@ class CameraConfig(_Section):
     """Forward monocular camera of the net inspection (seed 003), with an underwater look."""
 
     enabled: bool = Field(True, description="simulate the camera")
-    rate_hz: float = Field(2.0, gt=0.0, description="frame rate, Hz")
+    rate_hz: float = Field(1.0, gt=0.0, description="frame rate, Hz")
     width_px: int = Field(640, gt=0, description="image width, pixels")
     height_px: int = Field(480, gt=0, description="image height, pixels")
     horizontal_fov_rad: float = Field(
@@ -156,6 +159,9 @@ class CameraConfig(_Section):
     )
     max_range_m: float = Field(
         4.0, gt=0.0, description="the net must be closer than this along the optical axis, m"
+    )
+    lamp_position_m: tuple[float, float, float] = Field(
+        (0.0, -0.2, 0.0), description="vehicle lamp in the camera optical frame, m (above the lens)"
     )
     blur_px: float = Field(0.8, ge=0.0, description="optical blur sigma, pixels")
     vignetting: float = Field(
@@ -165,24 +171,20 @@ class CameraConfig(_Section):
 
 
 class WorldMeshConfig(_Section):
-    """How the ground-truth layout is turned into meshes."""
+    """How the ground-truth layout is turned into meshes (the layout itself, net cell size,
+    twine, deformation, sewer ovality and joint spacing, is ``sim.world``)."""
 
     pipe_segments: int = Field(24, ge=6, description="facets around a pipe's circumference")
     seabed_cell_m: float = Field(0.1, gt=0.0, description="seabed height-field grid step, m")
-    net_cell_m: float = Field(0.015, gt=0.0, description="net mesh square side, m (seed 003)")
-    net_twine_m: float = Field(0.0025, gt=0.0, description="net twine thickness, m")
-    net_deformation_m: float = Field(
-        0.04, ge=0.0, description="amplitude of the net's smooth bulging out of its plane, m"
+    seabed_margin_m: float = Field(
+        12.0, ge=0.0, description="seabed extent beyond the layout's bounding box, m"
     )
-    sewer_joint_spacing_m: float = Field(
-        2.44, gt=0.0, description="distance between pipe joints, m (8 ft concrete pipe sections)"
+    sewer_wall_m: float = Field(
+        0.064, gt=0.0, description="sewer wall thickness, m (18 inch RCP, ASTM C76 wall B: 2.5 in)"
     )
-    sewer_joint_gap_m: float = Field(0.02, gt=0.0, description="width of a joint, m")
+    sewer_joint_gap_m: float = Field(0.02, gt=0.0, description="width of a section joint, m")
     sewer_joint_depth_m: float = Field(
-        0.01, ge=0.0, description="radial step of a joint, m (offset, open joint)"
-    )
-    sewer_ovality: float = Field(
-        0.03, ge=0.0, lt=0.5, description="ovality (a - b) / (a + b) of the sewer cross-section"
+        0.012, ge=0.0, description="radial depth of an open joint, m"
     )
     sewer_facets: int = Field(96, ge=12, description="facets around the sewer circumference")
     sewer_ring_step_m: float = Field(0.02, gt=0.0, description="sewer mesh ring spacing, m")
@@ -191,7 +193,9 @@ class WorldMeshConfig(_Section):
 class SensorsConfig(_Section):
     """Which simulated sensors run, and their models."""
 
-    enabled: bool = Field(True, description="simulate sensor data (off: navigation and oracle only)")
+    enabled: bool = Field(
+        True, description="simulate sensor data (off: navigation and oracle only)"
+    )
     raycast_threads: int = Field(
         1, ge=0, description="Embree threads per ray batch (0 = all cores)"
     )

@@ -18,7 +18,7 @@ code  name         instance id (``uint32``; 0 = none)
 7     pipe_end     1 + index in ``points`` (the end cap)
 8     net          1 + index of the panel in the ground-truth map's ``planes`` (twine)
 9     sewer_wall   1 + index of the sewer run in ``pipe_runs``
-10    sewer_joint  1 + index of the sewer run in ``pipe_runs``
+10    sewer_joint  1 + index in ``points`` of the joint's ``defect`` landmark (type ``joint``)
 11    defect       1 + index in ``points``
 12    hole         1 + index in ``points`` (camera masks only: a hole is an absence of twine)
 ====  ===========  =====================================================================

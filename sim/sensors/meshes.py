@@ -21,7 +21,7 @@ class Mesh:
     @property
     def n_triangles(self) -> int:
         """Number of triangles."""
-        return int(len(self.triangles))
+        return len(self.triangles)
 
 
 def merge(meshes: list[Mesh]) -> Mesh:

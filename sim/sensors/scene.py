@@ -58,7 +58,9 @@ class LabelledScene:
             o3d.core.Tensor(mesh.triangles.astype(np.uint32)),
         )
         if geometry_id != len(self._labels):
-            raise RuntimeError(f"open3d returned geometry id {geometry_id}, expected sequential ids")
+            raise RuntimeError(
+                f"open3d returned geometry id {geometry_id}, expected sequential ids"
+            )
         self._labels.append(np.broadcast_to(np.asarray(label, np.uint8), (n,)).copy())
         self._instances.append(np.broadcast_to(np.asarray(instance, np.uint32), (n,)).copy())
         self.n_triangles += n
@@ -78,26 +80,29 @@ class LabelledScene:
         n = len(directions)
         if self.empty or n == 0:
             nan = np.full((n, 3), np.nan)
-            return RayHits(np.full(n, np.inf), nan, nan, np.zeros(n, np.uint8), np.zeros(n, np.uint32))
+            return RayHits(
+                np.full(n, np.inf), nan, nan, np.zeros(n, np.uint8), np.zeros(n, np.uint32)
+            )
         rays = o3d.core.Tensor(np.concatenate([origins, directions], axis=1))
         result = self._scene.cast_rays(rays, nthreads=self._threads)
-        t = result["t_hit"].numpy().astype(np.float64)
+        t = result["t_hit"].numpy()
         hit = np.isfinite(t)
-        geometry = result["geometry_ids"].numpy().astype(np.int64)
-        primitive = result["primitive_ids"].numpy().astype(np.int64)
-        normals = result["primitive_normals"].numpy().astype(np.float64)
+        # Misses carry INVALID_ID; point them at triangle 0 and mask the labels afterwards
+        # (cheaper than boolean-indexing every array).
+        geometry = np.where(hit, result["geometry_ids"].numpy(), 0)
+        primitive = np.where(hit, result["primitive_ids"].numpy(), 0)
+        index = self._offsets[geometry] + primitive
+        label = np.where(hit, self._label_table[index], 0).astype(np.uint8)
+        instance = np.where(hit, self._instance_table[index], 0).astype(np.uint32)
+        normals = result["primitive_normals"].numpy()
         # Triangle winding is arbitrary: face every normal towards the sensor.
-        flip = np.einsum("ij,ij->i", normals, directions) > 0.0
-        normals[flip] *= -1.0
-        label = np.zeros(n, np.uint8)
-        instance = np.zeros(n, np.uint32)
-        index = self._offsets[geometry[hit]] + primitive[hit]
-        label[hit] = self._label_table[index]
-        instance[hit] = self._instance_table[index]
-        points = np.full((n, 3), np.nan)
-        points[hit] = origins[hit] + t[hit, None] * directions[hit]
+        away = np.einsum("ij,ij->i", normals, directions) > 0.0
+        normals = normals * np.where(away, -1.0, 1.0)[:, None].astype(np.float32)
+        with np.errstate(invalid="ignore"):
+            points = origins + t[:, None] * directions
+        points[~hit] = np.nan
         normals[~hit] = np.nan
-        return RayHits(t, points, normals, label, instance)
+        return RayHits(t.astype(np.float64), points.astype(np.float64), normals, label, instance)
 
     def occluded(self, points: np.ndarray, targets: np.ndarray, margin: float = 1e-3) -> np.ndarray:
         """Mask of ``points`` (N, 3) whose straight line to ``targets`` ((N, 3) or (3,)) is

@@ -1,0 +1,196 @@
+"""Sonar frontend benchmark on held-out simulated pings (other layouts, seabeds, gains, poses).
+
+    .venv/bin/python benchmarks/sonar.py            # table, 60 pipe pings + 40 pipe-free
+    .venv/bin/python benchmarks/sonar.py --quick --json
+
+Metrics (targets of issue SO in brackets):
+- ``dice``, ``iou``: the learned detector's pipe mask against the simulator's pipe labels
+  (pipe and fittings), pooled over the pipe pings [>= 0.80, >= 0.70];
+- ``dir_err_deg``: median angle between a detected axis and the ground-truth run it lies on,
+  in the levelled plane [<= 3];
+- ``lateral_err_m``: median horizontal distance from the detected axis to that run at 3 m
+  ground range (traces that reach 2.5-3.5 m) [<= 0.10];
+- ``fp_rate``: share of pipe-free pings with any detection [<= 0.02];
+- ``hz_learned``, ``hz_classical``: frames per second of the whole frontend on a 512 x 512 fan,
+  one thread (median of the timed frames) [>= 10, >= 50].
+The JSON keys report the learned detector for the mask metrics and the geometry of the
+detector named by ``--detector`` (default: learned when its weights exist, else classical);
+the table shows both detectors.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import cv2
+import numpy as np
+
+from eval.detection_metrics import dice_iou
+from frontends.config import SonarConfig
+from frontends.sonar import SonarFrontend
+from frontends.sonar_dataset import SonarSample, generate
+from frontends.sonar_learned import DEFAULT_WEIGHTS
+from slam.config import InfraslamConfig
+from slam.mission import SonarFan
+
+TEST_SPLIT = 9000  # dataset seeds of the held-out split (training uses 1000+, 2000+)
+MATCH_M = 0.5  # a trace farther than this (median) from every run is a false detection
+
+
+def _fan(sample: SonarSample) -> SonarFan:
+    return SonarFan(
+        sample.intensity.astype(np.float32),
+        sample.ranges_m,
+        sample.azimuths_rad,
+        sample.elevation_aperture_rad,
+    )
+
+
+def _segment_distances(xy: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    ab = b - a
+    t = np.clip(((xy - a) @ ab) / max(float(ab @ ab), 1e-12), 0.0, 1.0)
+    return np.linalg.norm(xy - (a + t[:, None] * ab), axis=1)
+
+
+def trace_errors(trace_xy: np.ndarray, runs_level: list[tuple[np.ndarray, np.ndarray]]):
+    """(direction error deg, lateral error at 3 m or None, matched) of one trace against the
+    ground-truth runs (levelled-plane segments): the run nearest to most samples."""
+    distances = np.stack([_segment_distances(trace_xy, a, b) for a, b in runs_level])
+    votes = np.bincount(np.argmin(distances, axis=0), minlength=len(runs_level))
+    run = int(np.argmax(votes))
+    if np.median(distances[run]) > MATCH_M:
+        return None, None, False
+    a, b = runs_level[run]
+    axis = (b - a) / np.linalg.norm(b - a)
+    centred = trace_xy - trace_xy.mean(axis=0)
+    direction = np.linalg.svd(centred, full_matrices=False)[2][0]
+    error_deg = float(np.degrees(np.arccos(min(1.0, abs(float(direction @ axis))))))
+    ground = np.linalg.norm(trace_xy, axis=1)
+    lateral = None
+    if ground.min() <= 3.5 and ground.max() >= 2.5:
+        # The trace point at 3 m ground range, interpolated along the samples.
+        dense = np.linspace(0.0, 1.0, 200)
+        s = np.linspace(0.0, 1.0, len(trace_xy))
+        path = np.column_stack([np.interp(dense, s, trace_xy[:, k]) for k in range(2)])
+        at = path[np.argmin(np.abs(np.linalg.norm(path, axis=1) - 3.0))]
+        offset = at - a
+        lateral = float(abs(offset[0] * axis[1] - offset[1] * axis[0]))
+    return error_deg, lateral, True
+
+
+def evaluate(frontend: SonarFrontend, samples: list[SonarSample]) -> dict:
+    """Mask, geometry and false-positive scores of one frontend over a split."""
+    predicted, truth = [], []
+    direction, lateral = [], []
+    unmatched = detections = pipe_free = pipe_free_hits = 0
+    for sample in samples:
+        detection = frontend.detect(
+            _fan(sample), 0, 255.0, sample.altitude_m, sample.roll_rad, sample.pitch_rad
+        )
+        if not sample.has_pipe:
+            pipe_free += 1
+            pipe_free_hits += bool(detection.traces)
+            continue
+        predicted.append(detection.mask)
+        truth.append(sample.pipe_mask)
+        rotation = detection.seabed.level_R_sonar
+        runs_level = [((rotation @ p0)[:2], (rotation @ p1)[:2]) for p0, p1, _ in sample.runs_sonar]
+        for trace in detection.traces:
+            detections += 1
+            error_deg, lateral_m, matched = trace_errors(trace.xy, runs_level)
+            if not matched:
+                unmatched += 1
+                continue
+            direction.append(error_deg)
+            if lateral_m is not None:
+                lateral.append(lateral_m)
+    scores = dice_iou(np.stack(predicted), np.stack(truth)) if predicted else {}
+    return {
+        **scores,
+        "dir_err_deg": float(np.median(direction)) if direction else None,
+        "dir_err_deg_p90": float(np.percentile(direction, 90)) if direction else None,
+        "lateral_err_m": float(np.median(lateral)) if lateral else None,
+        "lateral_err_m_p90": float(np.percentile(lateral, 90)) if lateral else None,
+        "lateral_count": len(lateral),
+        "detections": detections,
+        "unmatched": unmatched,
+        "pipe_images": len(predicted),
+        "pipe_free_images": pipe_free,
+        "fp_rate": pipe_free_hits / pipe_free if pipe_free else None,
+    }
+
+
+def frame_rate(frontend: SonarFrontend, samples: list[SonarSample], frames: int) -> float:
+    """Median frames per second on fans resampled to 512 range bins x 512 beams."""
+    import torch
+
+    torch.set_num_threads(1)
+    times = []
+    for k in range(frames):
+        sample = samples[k % len(samples)]
+        intensity = cv2.resize(sample.intensity, (512, 512), interpolation=cv2.INTER_LINEAR)
+        ranges = np.linspace(sample.ranges_m[0], sample.ranges_m[-1], 512)
+        fan = SonarFan(intensity.astype(np.float32), ranges, sample.azimuths_rad,
+                       sample.elevation_aperture_rad)
+        start = time.perf_counter()
+        frontend.detect(fan, 0, 255.0, sample.altitude_m, sample.roll_rad, sample.pitch_rad)
+        times.append(time.perf_counter() - start)
+    return float(1.0 / np.median(times[1:] if len(times) > 1 else times))
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Run the benchmark and print a table or one JSON object."""
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--quick", action="store_true", help="24 pipe + 16 pipe-free pings")
+    parser.add_argument("--json", action="store_true", help="print one JSON object")
+    parser.add_argument("--seed", type=int, default=0, help="held-out split seed offset")
+    parser.add_argument("--detector", choices=["classical", "learned"], default=None)
+    args = parser.parse_args(argv)
+    cfg = InfraslamConfig()
+    pipe_count, free_count = (24, 16) if args.quick else (60, 40)
+    progress = None if args.json else "simulate held-out pings"
+    samples = generate(TEST_SPLIT + args.seed, pipe_count, pipe_free_fraction=0.0,
+                       progress=progress)
+    samples += generate(TEST_SPLIT + 500 + args.seed, free_count, pipe_free_fraction=1.0,
+                        progress=progress)
+    base_T_sonar = cfg.rig.base_T("sonar")
+    detectors = ["classical"] + (["learned"] if DEFAULT_WEIGHTS.is_file() else [])
+    results = {}
+    for name in detectors:
+        frontend = SonarFrontend(SonarConfig(detector=name), base_T_sonar)
+        results[name] = evaluate(frontend, samples)
+        results[name]["hz"] = frame_rate(frontend, samples, 12 if args.quick else 30)
+    primary = args.detector or ("learned" if "learned" in results else "classical")
+    masks = results.get("learned", {})
+    summary = {
+        "dice": masks.get("dice"),
+        "iou": masks.get("iou"),
+        "dir_err_deg": results[primary]["dir_err_deg"],
+        "lateral_err_m": results[primary]["lateral_err_m"],
+        "fp_rate": results[primary]["fp_rate"],
+        "hz_learned": masks.get("hz"),
+        "hz_classical": results["classical"]["hz"],
+        "geometry_detector": primary,
+        "detectors": results,
+        "pipe_images": pipe_count,
+        "pipe_free_images": free_count,
+    }
+    if args.json:
+        print(json.dumps(summary, indent=2))
+        return
+    keys = ["dice", "iou", "dir_err_deg", "dir_err_deg_p90", "lateral_err_m",
+            "lateral_err_m_p90", "lateral_count", "fp_rate", "detections", "unmatched", "hz"]
+    print(f"held-out: {pipe_count} pipe pings, {free_count} pipe-free pings")
+    print(f"{'metric':<20}" + "".join(f"{name:>12}" for name in results))
+    for key in keys:
+        cells = []
+        for name in results:
+            value = results[name].get(key)
+            cells.append(f"{value:>12.3f}" if isinstance(value, float) else f"{value!s:>12}")
+        print(f"{key:<20}" + "".join(cells))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,401 @@
+"""Geometric (no-training) segmentation of pipe and valve points in a stereo / laser cloud.
+
+Pipes are found as cylinders: hypotheses come from two independent cues and are accepted by
+geometry alone, so a colour shift between data sets can cost hypotheses but never invent a pipe.
+
+- Hypotheses: (a) pairs of nearby points whose normals cross (the classic point + normal
+  cylinder sample, good where normals are clean, e.g. simulated or laser clouds);
+  (b) regions whose chromaticity stands out from the frame's own colour distribution (a painted
+  pipe on rock; stereo normals on a 6 cm pipe are too noisy for (a)).
+- Acceptance: a least-squares cylinder whose radius is in the physical range of pipes, whose
+  shell holds points along a continuous length of several diameters, whose visible arc is wide
+  enough, and whose inside is empty (a pipe is solid; a rock surface cut by a cylinder is not).
+
+Valves are compact clusters attached to an accepted pipe that stand out of its shell towards
+the sensor (body, stem and handle are wider than the pipe).
+
+Labels: 0 background, 1 pipe, 2 valve (the classes of seed 000).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
+
+from frontends.config import StereoConfig
+from frontends.pointcloud_io import Cloud
+
+BACKGROUND, PIPE, VALVE = 0, 1, 2
+
+
+@dataclass(frozen=True)
+class Cylinder:
+    """An accepted pipe cylinder: axis ``point`` + t * ``direction`` for t in ``t_range``."""
+
+    point: np.ndarray  # (3,) on the axis
+    direction: np.ndarray  # (3,) unit
+    radius: float
+    t_range: tuple[float, float]
+    rms: float  # shell residual, m
+
+    def axis_distance(self, xyz: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(distance to the axis line, position t along it) of points (N, 3)."""
+        rel = xyz - self.point
+        t = rel @ self.direction
+        return np.linalg.norm(rel - t[:, None] * self.direction, axis=1), t
+
+
+@dataclass(frozen=True)
+class Segmentation:
+    """Per-point labels of a cloud and the pipe cylinders that produced them."""
+
+    labels: np.ndarray  # (N,) uint8: 0 background, 1 pipe, 2 valve
+    cylinders: list[Cylinder]
+
+
+def downsample(xyz: np.ndarray, voxel_m: float, return_inverse: bool = False):
+    """Indices of one point per occupied voxel (the first in the array), for speed on dense
+    clouds; with ``return_inverse`` also the voxel (index into the result) of every point."""
+    keys = np.floor(xyz / voxel_m).astype(np.int64)
+    keys -= keys.min(0)
+    dims = keys.max(0) + 1
+    flat = (keys[:, 0] * dims[1] + keys[:, 1]) * dims[2] + keys[:, 2]
+    _, first, inverse = np.unique(flat, return_index=True, return_inverse=True)
+    if return_inverse:
+        return first, inverse.reshape(-1)
+    return first
+
+
+def estimate_normals(xyz: np.ndarray, knn: int) -> np.ndarray:
+    """Unit normals (PCA of ``knn`` neighbours) facing the sensor at the origin."""
+    import open3d as o3d
+
+    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(xyz))
+    cloud.estimate_normals(o3d.geometry.KDTreeSearchParamKNN(knn))
+    normals = np.asarray(cloud.normals)
+    flip = np.einsum("ij,ij->i", normals, xyz) > 0.0
+    normals[flip] *= -1.0
+    return normals
+
+
+def range_sigma(z: np.ndarray, cfg: StereoConfig) -> np.ndarray:
+    """Stereo range noise sigma_z = z^2 sigma_d / (f b), metres, at depths ``z``."""
+    return np.asarray(z, float) ** 2 * cfg.disparity_noise_px / (cfg.focal_px * cfg.baseline_m)
+
+
+def shell_tolerance(xyz: np.ndarray, cfg: StereoConfig) -> np.ndarray:
+    """Half-width of a cylinder shell at each point: a fixed part plus two range sigmas."""
+    return cfg.shell_tolerance_m + 2.0 * range_sigma(xyz[:, 2], cfg)
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Cross product of two 3-vectors (np.cross costs ~20x more on single vectors)."""
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2],
+                     a[0] * b[1] - a[1] * b[0]])
+
+
+def _basis(direction: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Two unit vectors completing the unit ``direction`` to a right-handed frame."""
+    helper = np.array([0.0, 0.0, 1.0]) if abs(direction[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
+    u = _cross(direction, helper)
+    u /= np.sqrt(u @ u)
+    return u, _cross(direction, u)
+
+
+def _fit_circle(
+    q: np.ndarray, r_min: float, r_max: float, init: tuple[np.ndarray, float] | None = None
+) -> tuple[np.ndarray, float]:
+    """Circle (centre, radius) through 2-D points ``q``: from ``init`` or an algebraic fit, a
+    few Gauss-Newton steps with the radius kept in [r_min, r_max] (a narrow visible arc leaves
+    it ill-posed)."""
+    if init is None:
+        a = np.c_[2.0 * q, np.ones(len(q))]
+        (cx, cy, c0), *_ = np.linalg.lstsq(a, (q**2).sum(1), rcond=None)
+        init = (np.array([cx, cy]), np.sqrt(max(c0 + cx**2 + cy**2, 0.0)))
+    centre = np.asarray(init[0], float)
+    radius = float(np.clip(init[1], r_min, r_max))
+    for _ in range(5):
+        diff = q - centre
+        dist = np.maximum(np.linalg.norm(diff, axis=1), 1e-9)
+        jac = np.c_[-diff / dist[:, None], -np.ones(len(q))]
+        step, *_ = np.linalg.lstsq(jac, -(dist - radius), rcond=None)
+        centre = centre + step[:2]
+        radius = float(np.clip(radius + step[2], r_min, r_max))
+    return centre, radius
+
+
+class _CylinderFitter:
+    """Fits and scores cylinder hypotheses on one (downsampled) cloud with normals."""
+
+    def __init__(
+        self, xyz: np.ndarray, normals: np.ndarray, salient: np.ndarray, cfg: StereoConfig
+    ) -> None:
+        self.xyz, self.normals, self.salient, self.cfg = xyz, normals, salient, cfg
+        self.tol = shell_tolerance(xyz, cfg)
+        self.r_min, self.r_max = cfg.pipe_radius_range_m
+
+    def shell(self, point, direction, radius) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(shell mask, radial distance, t) of every point for one cylinder."""
+        rel = self.xyz - point
+        t = rel @ direction
+        radial = rel - t[:, None] * direction
+        dist = np.linalg.norm(radial, axis=1)
+        in_shell = np.abs(dist - radius) < self.tol
+        # Facing the sensor: the visible arc of a solid pipe is the half nearer the camera.
+        in_shell &= np.einsum("ij,ij->i", radial, self.xyz) < 0.0
+        return in_shell, dist, t
+
+    def longest_run(self, t: np.ndarray) -> tuple[float, float]:
+        """The longest interval of ``t`` with no gap wider than the allowed one."""
+        order = np.sort(t)
+        breaks = np.flatnonzero(np.diff(order) > self.cfg.max_gap_m)
+        starts = np.r_[0, breaks + 1]
+        ends = np.r_[breaks, len(order) - 1]
+        best = int(np.argmax(order[ends] - order[starts]))
+        return float(order[starts[best]]), float(order[ends[best]])
+
+    def run_members(self, point, direction, radius) -> np.ndarray | None:
+        """Indices of the shell points on the longest continuous run of one hypothesis."""
+        in_shell, _, t = self.shell(point, direction, radius)
+        if in_shell.sum() < 2:
+            return None
+        lo, hi = self.longest_run(t[in_shell])
+        if hi - lo < self.cfg.min_pipe_length_m:
+            return None
+        return np.flatnonzero(in_shell & (t >= lo) & (t <= hi))
+
+    def run_support(self, point, direction, radius) -> int:
+        """Number of shell points on the longest continuous run of one hypothesis whose normals
+        agree with the cylinder's (ranks hypotheses: a rock patch fills a thick shell too)."""
+        members = self.run_members(point, direction, radius)
+        if members is None:
+            return 0
+        rel = self.xyz[members] - point
+        radial = rel - np.outer(rel @ direction, direction)
+        cos = np.einsum("ij,ij->i", radial, self.normals[members]) / np.maximum(
+            np.linalg.norm(radial, axis=1), 1e-9)
+        return int(np.sum(cos > np.cos(np.radians(2.0 * self.cfg.max_normal_error_deg))))
+
+    def refine(
+        self, members: np.ndarray, start: tuple | None = None, iterations: int = 3
+    ) -> Cylinder | None:
+        """Least-squares cylinder from the points ``members`` (indices), re-selecting the shell
+        inliers each iteration, from a ``start`` (point, direction, radius) hypothesis or from
+        the points' principal axis; ``None`` when no cylinder of a pipe's radius fits."""
+        pts = self.xyz[members]
+        if len(pts) < self.cfg.min_pipe_points:
+            return None
+        centroid = pts.mean(0)
+        if start is None:
+            direction = np.linalg.svd(pts - centroid, full_matrices=False)[2][0]
+            init, line_point = None, centroid
+        else:
+            line_point, direction, radius = start
+            u, v = _basis(direction)
+            init = (np.array([(line_point - centroid) @ u, (line_point - centroid) @ v]), radius)
+        # Only points near the starting line can join (keeps the iterations cheap).
+        rel = self.xyz - line_point
+        near = np.einsum("ij,ij->i", rel, rel) - (rel @ direction) ** 2 < (3.0 * self.r_max) ** 2
+        sub = _CylinderFitter(self.xyz[near], self.normals[near], self.salient[near], self.cfg)
+        cylinder = None
+        for _ in range(iterations):
+            u, v = _basis(direction)
+            q = np.c_[(pts - centroid) @ u, (pts - centroid) @ v]
+            centre, radius = _fit_circle(q, self.r_min, self.r_max, init)
+            point = centroid + centre[0] * u + centre[1] * v
+            in_shell, dist, t = sub.shell(point, direction, radius)
+            if in_shell.sum() < self.cfg.min_pipe_points:
+                return None
+            lo, hi = sub.longest_run(t[in_shell])
+            keep = in_shell & (t >= lo) & (t <= hi)
+            pts = sub.xyz[keep]
+            rms = float(np.sqrt(np.mean((dist[keep] - radius) ** 2)))
+            cylinder = Cylinder(point, direction, radius, (lo, hi), rms)
+            # Axis direction from the axis points p - r n of the shell (robust for short runs).
+            axis_pts = pts - radius * sub.normals[keep]
+            centroid = pts.mean(0)
+            new_dir = np.linalg.svd(axis_pts - axis_pts.mean(0), full_matrices=False)[2][0]
+            direction = new_dir if abs(new_dir @ direction) > np.cos(np.radians(20)) else direction
+            u, v = _basis(direction)
+            init = (np.array([(point - centroid) @ u, (point - centroid) @ v]), radius)
+        return cylinder
+
+    def accept(self, cyl: Cylinder) -> np.ndarray | None:
+        """Indices of the cylinder's points when it passes the physical tests, else ``None``."""
+        cfg = self.cfg
+        in_shell, dist, t = self.shell(cyl.point, cyl.direction, cyl.radius)
+        lo, hi = cyl.t_range
+        along = (t >= lo) & (t <= hi)
+        keep = in_shell & along
+        length = hi - lo
+        if length < max(cfg.min_pipe_length_m, cfg.min_length_diameters * 2.0 * cyl.radius):
+            return None
+        if keep.sum() < cfg.min_pipe_points or cyl.rms > 0.5 * cyl.radius:
+            return None
+        middle = cyl.point + 0.5 * (lo + hi) * cyl.direction
+        up = -middle + (middle @ cyl.direction) * cyl.direction  # towards the sensor
+        up /= np.linalg.norm(up)
+        rel = self.xyz - cyl.point
+        # A solid pipe hides everything inside the half of its bore facing the sensor; a rock
+        # cut by a cylinder does not. (The far half fills with stereo smear at the silhouette.)
+        inside = along & (dist < cyl.radius - self.tol) & (rel @ up > 0.0)
+        if inside.sum() > cfg.max_inside_fraction * keep.sum():
+            return None
+        # A pipe stands out of what it lies on: beside its silhouette the surface drops below
+        # the axis. A cylinder fitted to the top of a larger rock has the rock continuing there.
+        lateral = np.abs(rel @ _cross(cyl.direction, up))
+        beside = along & (lateral > 1.3 * cyl.radius) & (lateral < 2.5 * cyl.radius)
+        if beside.sum() >= 5 and np.median(rel[beside] @ up) > cfg.max_side_height * cyl.radius:
+            return None
+        u, v = _basis(cyl.direction)
+        radial = self.xyz[keep] - cyl.point
+        angle = np.arctan2(radial @ v, radial @ u)
+        spread = np.degrees(np.ptp(np.unwrap(np.sort(angle))))
+        if spread < cfg.min_arc_deg:
+            return None
+        # Support along the whole length: most 2-diameter bins of the run hold shell points.
+        bins = np.floor((t[keep] - lo) / max(2.0 * cyl.radius, 0.03)).astype(int)
+        n_bins = int(bins.max()) + 1
+        if np.unique(bins).size < cfg.min_bin_support * n_bins:
+            return None
+        if self.salient[keep].mean() < cfg.colour_support:
+            # Without colour support the shape alone must be a clean cylinder: residual at the
+            # range noise and normals square to the axis.
+            sigma = float(np.median(range_sigma(self.xyz[keep, 2], cfg)))
+            if cyl.rms > 2.0 * sigma + 0.002:
+                return None
+            radial = rel[keep] - np.outer(rel[keep] @ cyl.direction, cyl.direction)
+            radial /= np.linalg.norm(radial, axis=1, keepdims=True)
+            cos = np.abs(np.einsum("ij,ij->i", radial, self.normals[keep]))
+            if np.degrees(np.arccos(np.median(np.clip(cos, 0.0, 1.0)))) > cfg.max_normal_error_deg:
+                return None
+        return np.flatnonzero(keep)
+
+
+def _colour_regions(xyz: np.ndarray, rgb: np.ndarray, cfg: StereoConfig) -> list[np.ndarray]:
+    """Regions whose chromaticity is far (robust Mahalanobis) from the frame's distribution."""
+    total = np.maximum(rgb.sum(1, keepdims=True), 1e-3)
+    chroma = (rgb / total)[:, :2]
+    median = np.median(chroma, axis=0)
+    dev = chroma - median
+    cov = np.cov(dev[np.linalg.norm(dev, axis=1) < np.percentile(np.linalg.norm(dev, axis=1), 90)].T)
+    d2 = np.einsum("ij,jk,ik->i", dev, np.linalg.inv(cov + 1e-9 * np.eye(2)), dev)
+    salient = np.flatnonzero((d2 > cfg.colour_sigma**2) & (rgb.max(1) > 0.15))
+    return _components(xyz, salient, cfg.grow_radius_m, cfg.min_pipe_points)
+
+
+def _components(xyz: np.ndarray, idx: np.ndarray, radius: float, min_size: int) -> list[np.ndarray]:
+    """Connected components (points closer than ``radius``) of ``xyz[idx]`` with >= min_size."""
+    if len(idx) < min_size:
+        return []
+    pairs = cKDTree(xyz[idx]).query_pairs(radius, output_type="ndarray")
+    n = len(idx)
+    graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
+    _, label = connected_components(graph, directed=False)
+    counts = np.bincount(label)
+    return [idx[label == k] for k in np.flatnonzero(counts >= min_size)]
+
+
+def _pair_hypotheses(fitter: _CylinderFitter, rng: np.random.Generator, count: int):
+    """Cylinders (point, direction, radius) from pairs of points with crossing normals."""
+    xyz, normals = fitter.xyz, fitter.normals
+    i = rng.integers(0, len(xyz), count)
+    offset = rng.normal(size=(count, 3))
+    offset *= rng.uniform(0.5, 1.5, (count, 1)) * fitter.r_max / np.linalg.norm(offset, axis=1)[:, None]
+    _, j = cKDTree(xyz).query(xyz[i] + offset)
+    direction = np.cross(normals[i], normals[j])
+    sin = np.linalg.norm(direction, axis=1)
+    ok = (sin > np.sin(np.radians(10))) & (i != j)
+    i, j, direction = i[ok], j[ok], direction[ok] / sin[ok, None]
+    # p = c + r n at both points, least squares: both normals are square to the axis, so
+    # r = (dp . dn) / |dn|^2 and c = mean(p) - r mean(n) lies on the axis.
+    dp, dn = xyz[i] - xyz[j], normals[i] - normals[j]
+    r = np.einsum("ij,ij->i", dp, dn) / np.maximum(np.einsum("ij,ij->i", dn, dn), 1e-12)
+    centre = 0.5 * (xyz[i] + xyz[j]) - 0.5 * r[:, None] * (normals[i] + normals[j])
+    # r > 0: normals point away from the axis (convex towards the sensor).
+    good = (r >= fitter.r_min) & (r <= fitter.r_max)
+    return list(zip(centre[good], direction[good], r[good].tolist(), strict=True))
+
+
+def find_pipes(xyz: np.ndarray, rgb: np.ndarray | None, cfg: StereoConfig) -> list[Cylinder]:
+    """Accepted pipe cylinders in a cloud (the greedy best first; their points are removed
+    before the next search)."""
+    keep = downsample(xyz, cfg.seg_voxel_m)
+    pts = xyz[keep]
+    if len(pts) < cfg.min_pipe_points:
+        return []
+    rng = np.random.default_rng(cfg.seed)
+    salient = np.zeros(len(pts), bool)
+    seeds: list[tuple[np.ndarray, tuple | None]] = []
+    if rgb is not None and cfg.use_colour_hypotheses:
+        for region in _colour_regions(pts, rgb[keep], cfg):
+            salient[region] = True
+            seeds.append((region, None))
+    fitter = _CylinderFitter(pts, estimate_normals(pts, cfg.normal_knn), salient, cfg)
+    hypotheses = _pair_hypotheses(fitter, rng, cfg.pair_hypotheses)
+    if hypotheses:
+        # Rank on a quarter of the points, refine only the best few.
+        sub = rng.choice(len(pts), max(len(pts) // 4, 1), replace=False)
+        coarse = _CylinderFitter(pts[sub], fitter.normals[sub], salient[sub], cfg)
+        support = [coarse.run_support(*h) for h in hypotheses]
+        for h in np.argsort(support)[::-1][: cfg.refine_hypotheses]:
+            if support[h] * 4 < cfg.min_pipe_points:
+                break
+            members = fitter.run_members(*hypotheses[h])
+            if members is not None:
+                seeds.append((members, hypotheses[h]))
+    scored = []
+    for members, start in seeds:
+        cyl = fitter.refine(members, start)
+        if cyl is None:
+            continue
+        support = fitter.accept(cyl)
+        if support is not None:
+            scored.append((len(support), cyl, support))
+    accepted: list[Cylinder] = []
+    taken = np.zeros(len(pts), bool)
+    for _, cyl, support in sorted(scored, key=lambda s: -s[0]):
+        fresh = ~taken[support]
+        if fresh.sum() < max(cfg.min_pipe_points, 0.5 * len(support)):
+            continue  # the same pipe found again from another hypothesis
+        if len(accepted) >= cfg.max_pipes:
+            break
+        accepted.append(cyl)
+        taken[support] = True
+    return accepted
+
+
+def segment_geometric(cloud: Cloud, cfg: StereoConfig) -> Segmentation:
+    """Label every point of ``cloud`` as background, pipe or valve (see the module docstring)."""
+    xyz = cloud.xyz
+    labels = np.zeros(len(xyz), np.uint8)
+    cylinders = find_pipes(xyz, cloud.rgb, cfg)
+    tol = shell_tolerance(xyz, cfg)
+    valve_candidates = []
+    for cyl in cylinders:
+        dist, t = cyl.axis_distance(xyz)
+        along = (t >= cyl.t_range[0]) & (t <= cyl.t_range[1])
+        labels[along & (np.abs(dist - cyl.radius) < tol)] = PIPE
+        # Valve candidates: above the pipe's top (towards the sensor, square to the axis) and
+        # within a valve's reach of the axis; valve bodies, stems and handles all are.
+        reach = cfg.valve_reach_radii * cyl.radius
+        near_run = (t >= cyl.t_range[0] - reach) & (t <= cyl.t_range[1] + reach)
+        middle = cyl.point + 0.5 * sum(cyl.t_range) * cyl.direction
+        up = -middle + (middle @ cyl.direction) * cyl.direction
+        up /= np.linalg.norm(up)
+        height = (xyz - cyl.point) @ up
+        valve_candidates.append((cyl, up, near_run & (height > cyl.radius + tol) & (dist < reach)))
+    for cyl, up, attached in valve_candidates:
+        candidates = np.flatnonzero(attached & (labels == BACKGROUND))
+        for region in _components(xyz, candidates, cfg.grow_radius_m, cfg.min_valve_points):
+            # A valve sits on the pipe: its centre is over the axis. A rock beside the pipe
+            # rising above it is off to one side.
+            offset = xyz[region].mean(0) - cyl.point
+            lateral = abs(offset @ _cross(cyl.direction, up))
+            if lateral < cyl.radius and np.ptp(xyz[region], axis=0).max() < cfg.max_valve_extent_m:
+                labels[region] = VALVE
+    return Segmentation(labels, cylinders)

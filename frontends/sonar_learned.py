@@ -1,0 +1,201 @@
+"""Learned pipe detection in sonar fans (seed 001, Wang et al.).
+
+1. Wiener deconvolution across the beams with the receive beam pattern (sinc^2 main lobe,
+   side lobes at ``side_lobe_db``): side-lobe smear of strong echoes is what makes pipes and
+   walls hard to tell apart (seed 001, II-a).
+2. The compact U-Net of :mod:`frontends.models.sonar_unet` on the fan resized to
+   ``network_size`` square; pipe probability above ``mask_threshold``.
+3. Per connected component (largest first, at most ``max_segments``, at least
+   ``min_mask_pixels``): skeletonisation, the skeleton on the pipe-axis plane (flat seabed),
+   a principal curve through it (removes skeleton spurs) and a second-order parametric fit
+   ``x(t), y(t)``, sampled every ``sample_spacing_m``.
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from frontends.config import SonarConfig
+from frontends.sonar import PipeTrace
+from frontends.sonar_geometry import FlatSeabed, regression_sigma
+
+DEFAULT_WEIGHTS = Path(__file__).with_name("models") / "sonar_unet.pt"
+UNIFORM_SIDE_LOBE_DB = -13.26  # first side lobe of sinc^2 (a uniformly weighted array)
+
+
+def beam_pattern(
+    azimuths_rad: np.ndarray, beam_width_rad: float, side_lobe_db: float, n_taps: int
+) -> np.ndarray:
+    """Receive beam pattern across ``n_taps`` (odd) beams centred on zero: sinc^2 with its first
+    null at one beam width, side lobes rescaled to ``side_lobe_db``; sums to 1."""
+    spacing = float(np.median(np.abs(np.diff(azimuths_rad))))
+    x = (np.arange(n_taps) - n_taps // 2) * spacing / beam_width_rad
+    pattern = np.sinc(x) ** 2
+    pattern[np.abs(x) > 1.0] *= 10.0 ** ((side_lobe_db - UNIFORM_SIDE_LOBE_DB) / 10.0)
+    return pattern / pattern.sum()
+
+
+def wiener_deconvolve(
+    intensity: np.ndarray, azimuths_rad: np.ndarray, cfg: SonarConfig
+) -> np.ndarray:
+    """Wiener deconvolution of every range bin across the beams (axis 1):
+    ``X = Y H* / (|H|^2 + K)`` with ``K = cfg.wiener_noise_ratio``."""
+    n_beams = intensity.shape[1]
+    taps = min(n_beams - (1 - n_beams % 2), 8 * int(np.ceil(
+        cfg.psf_beam_width_rad / float(np.median(np.abs(np.diff(azimuths_rad)))))) + 1)
+    psf = np.zeros(n_beams)
+    pattern = beam_pattern(azimuths_rad, cfg.psf_beam_width_rad, cfg.side_lobe_db, taps)
+    psf[:taps] = pattern
+    psf = np.roll(psf, -(taps // 2))  # centre the kernel on beam 0 (circular convolution)
+    transfer = np.fft.rfft(psf)
+    wiener = np.conj(transfer) / (np.abs(transfer) ** 2 + cfg.wiener_noise_ratio)
+    return np.fft.irfft(np.fft.rfft(intensity, axis=1) * wiener, n=n_beams, axis=1).astype(
+        np.float32
+    )
+
+
+def network_input(
+    intensity: np.ndarray, azimuths_rad: np.ndarray, cfg: SonarConfig
+) -> np.ndarray:
+    """The U-Net's input for a fan (``intensity`` 0..1): deconvolved, resized to
+    ``network_size`` square, standardised (zero mean, unit std), float32."""
+    deconvolved = wiener_deconvolve(intensity, azimuths_rad, cfg)
+    size = cfg.network_size
+    resized = cv2.resize(deconvolved, (size, size), interpolation=cv2.INTER_AREA)
+    return ((resized - resized.mean()) / max(float(resized.std()), 1e-6)).astype(np.float32)
+
+
+def skeleton(mask: np.ndarray) -> np.ndarray:
+    """Morphological skeleton (Lantuejoul) of a binary mask: the union over k of
+    ``erode^k - open(erode^k)``."""
+    element = cv2.getStructuringElement(cv2.MORPH_CROSS, (3, 3))
+    image = mask.astype(np.uint8)
+    result = np.zeros_like(image)
+    while image.any():
+        opened = cv2.morphologyEx(image, cv2.MORPH_OPEN, element)
+        result |= image & ~opened & 1
+        image = cv2.erode(image, element)
+    return result.astype(bool)
+
+
+def principal_curve(
+    points: np.ndarray, nodes: int = 12, bandwidth_m: float = 0.3, iterations: int = 5
+) -> tuple[np.ndarray, np.ndarray]:
+    """Hastie-Stuetzle principal curve of 2-D points: ``(curve (nodes, 2), t (N,))`` with ``t``
+    the arc length of each point's projection. Starts from the first principal component, then
+    alternates a kernel smoother of the points along ``t`` and re-projection onto the curve."""
+    centre = points.mean(axis=0)
+    _, _, vt = np.linalg.svd(points - centre, full_matrices=False)
+    t = (points - centre) @ vt[0]
+    curve = centre + np.linspace(t.min(), t.max(), nodes)[:, None] * vt[0]
+    for _ in range(iterations):
+        grid = np.linspace(t.min(), t.max(), nodes)
+        weights = np.exp(-0.5 * ((grid[:, None] - t[None, :]) / bandwidth_m) ** 2)
+        curve = (weights @ points) / np.maximum(weights.sum(axis=1, keepdims=True), 1e-12)
+        t = _project_on_polyline(points, curve)
+    return curve, t
+
+
+def _project_on_polyline(points: np.ndarray, polyline: np.ndarray) -> np.ndarray:
+    """Arc length along ``polyline`` of each point's nearest projection."""
+    a, b = polyline[:-1], polyline[1:]
+    seg = b - a
+    length = np.maximum(np.linalg.norm(seg, axis=1), 1e-12)
+    u = np.clip(np.einsum("nsk,sk->ns", points[:, None] - a[None], seg) / length**2, 0.0, 1.0)
+    foot = a[None] + u[..., None] * seg[None]
+    nearest = np.argmin(np.linalg.norm(points[:, None] - foot, axis=2), axis=1)
+    start = np.concatenate([[0.0], np.cumsum(length)])
+    return start[nearest] + u[np.arange(len(points)), nearest] * length[nearest]
+
+
+def quadratic_trace(
+    xy: np.ndarray, spacing_m: float
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """Second-order parametric fit ``x(t), y(t)`` through a principal curve of ``xy``:
+    ``(samples (M, 2), lateral standard error (M,))``; None when the points are too few."""
+    if len(xy) < 5:
+        return None
+    _, t = principal_curve(xy)
+    if np.ptp(t) <= 0.0:
+        return None
+    coeffs = np.polyfit(t, xy, 2)  # (3, 2): one quadratic per coordinate
+    count = max(2, int(np.ceil(np.ptp(t) / spacing_m)) + 1)
+    s = np.linspace(t.min(), t.max(), count)
+    samples = np.stack([np.polyval(coeffs[:, k], s) for k in range(2)], axis=1)
+    residual = np.linalg.norm(xy - np.stack([np.polyval(coeffs[:, k], t) for k in range(2)], 1),
+                              axis=1)
+    rms = float(np.sqrt(np.mean(residual**2)))
+    return samples, regression_sigma(rms, t, s)
+
+
+@lru_cache(maxsize=4)
+def load_model(path: str):
+    """The trained U-Net at ``path`` (eval mode, channels-last, for one CPU thread)."""
+    import torch
+
+    from frontends.models.sonar_unet import SonarUNet
+
+    if not Path(path).is_file():
+        raise FileNotFoundError(
+            f"sonar U-Net weights {path} not found: train them with "
+            "`python -m frontends.train sonar` or set frontends.sonar.detector: classical"
+        )
+    checkpoint = torch.load(path, map_location="cpu", weights_only=True)
+    model = SonarUNet(tuple(checkpoint["channels"]))
+    model.load_state_dict(checkpoint["state_dict"])
+    return model.eval().to(memory_format=torch.channels_last)
+
+
+class LearnedSonarDetector:
+    """Seed 001's detector: deconvolution, U-Net, skeleton, principal curve, quadratic fit."""
+
+    def __init__(self, cfg: SonarConfig) -> None:
+        self.cfg = cfg
+        self.model = load_model(cfg.model_path or str(DEFAULT_WEIGHTS))
+
+    def probability(self, intensity: np.ndarray, azimuths_rad: np.ndarray) -> np.ndarray:
+        """Pipe probability at the fan's own resolution ``[bin, beam]``."""
+        import torch
+
+        x = torch.from_numpy(network_input(intensity, azimuths_rad, self.cfg))[None, None]
+        with torch.inference_mode():
+            logits = self.model(x.contiguous(memory_format=torch.channels_last))[0, 0]
+        probability = torch.sigmoid(logits).numpy()
+        return cv2.resize(probability, intensity.shape[::-1], interpolation=cv2.INTER_LINEAR)
+
+    def traces(
+        self,
+        intensity: np.ndarray,
+        ranges_m: np.ndarray,
+        azimuths_rad: np.ndarray,
+        seabed: FlatSeabed,
+    ) -> list[PipeTrace]:
+        """Pipe traces of a fan (``intensity[bin, beam]`` in 0..1)."""
+        cfg = self.cfg
+        mask = (self.probability(intensity, azimuths_rad) > cfg.mask_threshold).astype(np.uint8)
+        count, components, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+        # The pixel floor is given at network_size: scale it to this fan's pixel count.
+        floor = cfg.min_mask_pixels * mask.size / cfg.network_size**2
+        order = np.argsort(-stats[1:, cv2.CC_STAT_AREA]) + 1
+        traces: list[PipeTrace] = []
+        for label in order[: cfg.max_segments]:
+            if stats[label, cv2.CC_STAT_AREA] < floor or count <= 1:
+                break
+            component = components == label
+            rows, cols = np.nonzero(skeleton(component))
+            _, p_level, valid = seabed.project(
+                ranges_m[rows], azimuths_rad[cols], 0.5 * cfg.pipe_diameter_m
+            )
+            fit = quadratic_trace(p_level[valid, :2], cfg.sample_spacing_m)
+            if fit is None:
+                continue
+            samples, sigma = fit
+            if np.linalg.norm(samples[-1] - samples[0]) < cfg.min_length_m:
+                continue
+            pixels = np.argwhere(component)
+            traces.append(PipeTrace(samples, sigma, int(valid.sum()), pixels))
+        return traces

@@ -1,0 +1,50 @@
+"""Underwater image formation shared by the stereo rig and the camera.
+
+A vehicle lamp lights the scene; light reaching the camera is attenuated per channel along
+the lamp-to-surface and surface-to-camera paths (``exp(-c d)``, red first), and the water
+between adds veiling light (backscatter, ``B (1 - exp(-c d))``): the haze that turns distant
+objects blue-green (Jaffe-McGlamery model, single scattering, no forward blur term).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from sim.sensors.config import WaterOpticsConfig
+
+LAMP_REFERENCE_M = 1.5  # the lamp gives unit irradiance at this distance on its axis
+LAMP_CONE_EXPONENT = 2.0  # cos^k fall-off away from the lamp axis (uneven lighting)
+
+
+def lit_radiance(
+    albedo: np.ndarray,
+    p_sensor: np.ndarray,
+    normals_sensor: np.ndarray,
+    lamp_sensor: np.ndarray,
+    water: WaterOpticsConfig,
+) -> np.ndarray:
+    """Linear RGB radiance (N, 3) at the camera of surface points ``p_sensor`` (N, 3, optical
+    frame, camera at the origin looking along +z) with unit ``normals_sensor`` facing the
+    camera, lit by a lamp at ``lamp_sensor`` (3,) pointing along +z."""
+    c = np.asarray(water.attenuation_rgb_per_m)
+    to_lamp = lamp_sensor - p_sensor
+    lamp_dist = np.linalg.norm(to_lamp, axis=1)
+    cam_dist = np.linalg.norm(p_sensor, axis=1)
+    cos_in = np.clip(np.einsum("ij,ij->i", normals_sensor, to_lamp) / lamp_dist, 0.0, 1.0)
+    cone = np.clip(-to_lamp[:, 2] / lamp_dist, 0.0, 1.0) ** LAMP_CONE_EXPONENT
+    irradiance = cone * cos_in * (LAMP_REFERENCE_M / lamp_dist) ** 2
+    transmitted = np.exp(-np.outer(lamp_dist + cam_dist, c))
+    return albedo * irradiance[:, None] * transmitted + veil(cam_dist, water)
+
+
+def veil(distance_m: np.ndarray, water: WaterOpticsConfig) -> np.ndarray:
+    """Backscattered light (N, 3) over a water path of ``distance_m`` (inf: open water)."""
+    c = np.asarray(water.attenuation_rgb_per_m)
+    return np.asarray(water.backscatter_rgb) * (1.0 - np.exp(-np.outer(distance_m, c)))
+
+
+def to_srgb8(linear: np.ndarray) -> np.ndarray:
+    """Linear RGB in [0, 1] to 8-bit sRGB."""
+    x = np.clip(linear, 0.0, 1.0)
+    srgb = np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1 / 2.4) - 0.055)
+    return np.round(srgb * 255.0).astype(np.uint8)

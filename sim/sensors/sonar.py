@@ -1,0 +1,260 @@
+"""Forward-looking multibeam imaging sonar (seeds 001 and 004), ray-cast.
+
+Per ping, every ``beam_stride``-th beam casts ``elevation_rays`` rays spread over the vertical
+aperture, so a bin sums every return at its range whatever its elevation: the elevation
+ambiguity of a real FLS. A ray returns ``reflectivity * cos(incidence)^k`` weighted by the
+transmit beam pattern, spread over the range extent its elevation slice covers on the surface
+(``r dphi tan(incidence)``: long on the grazing seabed, one bin on a pipe crest). Rays stopped
+by a pipe never reach the seabed behind it: the acoustic shadow. The receive array's beam
+pattern (a sinc^2 main lobe with side lobes at ``side_lobe_db``) smears strong returns across
+neighbouring beams; then Rayleigh / gamma speckle, range-growing noise, a residual TVG slope
+and 8-bit log compression, as on a real display.
+
+Message (``cfg.mission.topics.sonar_image``, frame ``sonar``, FLU, tilted down by the rig):
+``marine_acoustic_msgs/ProjectedSonarImage`` built with ``slam.mission.fan_to_sonar_image``
+(beam directions in the message's own Z-forward, X-up convention; data ``[range_bin][beam]``
+uint8). Labels on ``/sim/labels/sonar``: mono8 image of the same ``range bins x beams`` layout
+holding the class that dominates each bin where it stands out of the noise.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from scipy.ndimage import convolve1d
+
+from sim.sensors.appearance import FALLOFF, REFLECTIVITY
+from sim.sensors.base import IMAGE, Rendered, SimSensor
+from sim.sensors.config import SonarConfig
+from sim.sensors.labels import LABEL_TOPIC_PREFIX, LabelClass
+from sim.sensors.world import SimWorld
+from slam.mission import SonarFan, array_to_image, fan_to_sonar_image
+
+SONAR_IMAGE = "marine_acoustic_msgs/msg/ProjectedSonarImage"
+
+
+@dataclass(frozen=True)
+class FanGeometry:
+    """A sonar head's fan: beams, apertures (rad), centre frequency (Hz) and the -3 dB
+    horizontal beam width (rad)."""
+
+    beams: int
+    horizontal_rad: float
+    vertical_rad: float
+    frequency_hz: float
+    beam_width_rad: float
+
+
+# Datasheet values: Tritech Gemini 720is (seed 004: 512 beams, 20 deg vertical), Oculus M750d
+# in its 750 kHz and 1.2 MHz modes (seed 001).
+SONAR_MODELS: dict[str, FanGeometry] = {
+    "gemini_720is": FanGeometry(512, np.radians(130.0), np.radians(20.0), 720e3, np.radians(1.0)),
+    "oculus_m750d_750khz": FanGeometry(
+        512, np.radians(130.0), np.radians(20.0), 750e3, np.radians(1.0)
+    ),
+    "oculus_m750d_1200khz": FanGeometry(
+        512, np.radians(70.0), np.radians(12.0), 1.2e6, np.radians(0.6)
+    ),
+}
+
+MAX_SPREAD_M = 0.6  # cap on the range extent of one ray's footprint (grazing incidence)
+LABEL_SNR = 3.0  # a bin is labelled when its return exceeds this multiple of the noise level
+DISPLAY_RANGE_DB = 30.0  # dynamic range of the 8-bit display above the noise floor
+
+
+class SonarSensor(SimSensor):
+    """A forward-looking imaging sonar."""
+
+    frame_id = "sonar"
+
+    def __init__(
+        self, world: SimWorld, cfg: SonarConfig, topic: str, rng: np.random.Generator
+    ) -> None:
+        super().__init__(world, cfg.rate_hz, rng)
+        self.cfg = cfg
+        self.topic = topic
+        self.fan = SONAR_MODELS[cfg.model]
+        fan = self.fan
+        self.azimuths = np.linspace(fan.horizontal_rad / 2, -fan.horizontal_rad / 2, fan.beams)
+        self.cast_azimuths = self.azimuths[:: cfg.beam_stride]
+        self.ranges = np.arange(
+            cfg.min_range_m + cfg.range_resolution_m / 2, cfg.max_range_m, cfg.range_resolution_m
+        )
+        self.elevation_step = fan.vertical_rad / cfg.elevation_rays
+        self.elevations = (
+            np.arange(cfg.elevation_rays) + 0.5
+        ) * self.elevation_step - fan.vertical_rad / 2
+        # Transmit pattern across the vertical aperture: -3 dB at the aperture's edges.
+        self.elevation_weight = np.exp(
+            -0.5 * (self.elevations / (fan.vertical_rad / 2 / 1.18)) ** 2
+        )
+        self.kernel = _beam_kernel(fan, cfg)
+        # Gaussian range blur of the pulse (about one bin).
+        self.range_kernel = np.array([0.25, 0.5, 0.25])
+
+    def connections(self) -> list[tuple[str, str]]:
+        """The sonar image and its label mask."""
+        return [(self.topic, SONAR_IMAGE), (f"{LABEL_TOPIC_PREFIX}/sonar", IMAGE)]
+
+    def _ray_directions(self) -> np.ndarray:
+        # Jitter each ping's elevations inside their slice so the fixed ray pattern does not
+        # print on the image.
+        jitter = self.rng.uniform(-0.5, 0.5, (len(self.cast_azimuths), len(self.elevations)))
+        el = self.elevations[None, :] + jitter * self.elevation_step
+        az = self.cast_azimuths[:, None]
+        return np.stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)], -1).reshape(
+            -1, 3
+        )
+
+    def render(self, world_T_sensor: np.ndarray, stamp_ns: int) -> Rendered | None:
+        """One ping (none inside the sewer, where the sonar is not used)."""
+        cfg = self.cfg
+        if self.world.inside_sewer(world_T_sensor[:3, 3]):
+            return None
+        directions_sensor = self._ray_directions()
+        rotation = world_T_sensor[:3, :3]
+        directions_world = directions_sensor @ rotation.T
+        hits = self.world.scene.cast(world_T_sensor[:3, 3], directions_world)
+        n_beams, n_bins = len(self.cast_azimuths), len(self.ranges)
+        cos_inc = np.clip(-np.einsum("ij,ij->i", hits.normals, directions_world), 1e-3, 1.0)
+        cos_inc = np.where(hits.hit, cos_inc, 1e-3)
+        strength = REFLECTIVITY[hits.label] * cos_inc ** FALLOFF[hits.label]
+        strength *= np.tile(self.elevation_weight, n_beams)
+        tan_inc = np.sqrt(1.0 - cos_inc**2) / cos_inc
+        spread = np.clip(
+            np.where(hits.hit, hits.t, 0.0) * self.elevation_step * tan_inc,
+            cfg.range_resolution_m,
+            MAX_SPREAD_M,
+        )
+        valid = hits.hit & (hits.t < cfg.max_range_m) & (hits.t > cfg.min_range_m) & (strength > 0)
+        beam = np.repeat(np.arange(n_beams), len(self.elevations))[valid]
+        t, spread, strength = hits.t[valid], spread[valid], strength[valid]
+        label = hits.label[valid]
+        first = np.clip(
+            ((t - spread / 2 - cfg.min_range_m) / cfg.range_resolution_m).astype(int), 0, n_bins
+        )
+        last = np.clip(
+            ((t + spread / 2 - cfg.min_range_m) / cfg.range_resolution_m).astype(int) + 1, 0, n_bins
+        )
+        # Energy per bin: each footprint spreads its strength evenly over its bins.
+        density = strength / np.maximum(last - first, 1)
+        echo = _spread(beam, first, last, density, n_beams, n_bins)
+        classes = np.unique(label)
+        per_class = np.zeros((len(classes), n_beams, n_bins), np.float32)
+        for k, c in enumerate(classes):
+            of = label == c
+            per_class[k] = _spread(beam[of], first[of], last[of], density[of], n_beams, n_bins)
+        echo = convolve1d(
+            convolve1d(echo, self.kernel, axis=0, mode="constant"), self.range_kernel, axis=1
+        )
+        image_linear = self._to_full_beams(echo)
+        noise_level = cfg.noise_floor * (1.0 + cfg.noise_growth_per_m * self.ranges)
+        intensity = self._acoustics(image_linear, noise_level)
+        labels = self._labels(per_class, classes, noise_level)
+        fan = SonarFan(intensity.T, self.ranges, self.azimuths, self.fan.vertical_rad)
+        messages = [
+            (
+                self.topic,
+                SONAR_IMAGE,
+                fan_to_sonar_image(fan, stamp_ns, self.frame_id, self.fan.frequency_hz),
+            ),
+            (
+                f"{LABEL_TOPIC_PREFIX}/sonar",
+                IMAGE,
+                array_to_image(labels, "mono8", stamp_ns, self.frame_id),
+            ),
+        ]
+        structure = np.isin(
+            labels, [LabelClass.PIPE, LabelClass.VALVE, LabelClass.ELBOW, LabelClass.TEE]
+        )
+        preview = {
+            "intensity": intensity.T,
+            "labels": labels,
+            "ranges": self.ranges,
+            "azimuths": self.azimuths,
+        }
+        return Rendered(messages, preview, float(structure.mean()))
+
+    def _to_full_beams(self, per_cast_beam: np.ndarray) -> np.ndarray:
+        """(cast beams, bins) -> (beams, bins) by linear interpolation across beams."""
+        if self.cfg.beam_stride == 1:
+            return per_cast_beam
+        index = np.arange(len(self.azimuths)) / self.cfg.beam_stride
+        low = np.clip(np.floor(index).astype(int), 0, len(self.cast_azimuths) - 1)
+        high = np.clip(low + 1, 0, len(self.cast_azimuths) - 1)
+        frac = (index - low)[:, None].astype(np.float32)
+        return per_cast_beam[low] * (1.0 - frac) + per_cast_beam[high] * frac
+
+    def _acoustics(self, echo: np.ndarray, noise_level: np.ndarray) -> np.ndarray:
+        """Speckle, noise, TVG residual and log compression: (beams, bins) linear -> uint8."""
+        cfg = self.cfg
+        looks = cfg.speckle_looks
+        if looks == 1.0:  # Rayleigh amplitude: exponential intensity (cheaper than gamma(1))
+            speckle = self.rng.standard_exponential(echo.shape, dtype=np.float32)
+        else:
+            speckle = self.rng.standard_gamma(looks, echo.shape, dtype=np.float32) / np.float32(
+                looks
+            )
+        noise = self.rng.standard_exponential(echo.shape, dtype=np.float32)
+        noise *= noise_level.astype(np.float32)
+        tvg = (10.0 ** (cfg.tvg_residual_db_per_m * self.ranges / 10.0)).astype(np.float32)
+        power = (echo * speckle * cfg.gain + noise) * tvg
+        # Log display: 0 at zero power, the noise floor at about a tenth, saturating
+        # DISPLAY_RANGE_DB above it.
+        scale = 255.0 / float(np.log1p(10.0 ** (DISPLAY_RANGE_DB / 10.0)))
+        display = np.log1p(power * (1.0 / cfg.noise_floor)) * scale
+        return np.clip(display, 0.0, 255.0).astype(np.uint8)
+
+    def _labels(
+        self, per_class: np.ndarray, classes: np.ndarray, noise_level: np.ndarray
+    ) -> np.ndarray:
+        """mono8 (bins, beams): the dominant class where the return stands out of the noise
+        (decided per cast beam, each beam taking its nearest cast beam's label)."""
+        if len(classes) == 0:
+            return np.zeros((len(self.ranges), len(self.azimuths)), np.uint8)
+        labels = classes[np.argmax(per_class, axis=0)].astype(np.uint8)
+        labels[per_class.sum(axis=0) * self.cfg.gain < LABEL_SNR * noise_level] = LabelClass.NONE
+        nearest = np.minimum(
+            np.round(np.arange(len(self.azimuths)) / self.cfg.beam_stride).astype(int),
+            len(self.cast_azimuths) - 1,
+        )
+        return np.ascontiguousarray(labels[nearest].T)
+
+    def write_preview(self, preview: Any, path: Path) -> None:
+        """The ping as a fan in Cartesian coordinates beside its label mask."""
+        from sim.sensors.previews import save_sonar_preview
+
+        save_sonar_preview(
+            preview["intensity"], preview["labels"], preview["ranges"], preview["azimuths"], path
+        )
+
+
+def _spread(
+    beam: np.ndarray,
+    first: np.ndarray,
+    last: np.ndarray,
+    density: np.ndarray,
+    n_beams: int,
+    n_bins: int,
+) -> np.ndarray:
+    """Sum ``density`` over bins ``[first, last)`` of each ``beam``: (n_beams, n_bins)."""
+    width = n_bins + 1
+    steps = np.bincount(beam * width + first, density, n_beams * width)
+    steps -= np.bincount(beam * width + last, density, n_beams * width)
+    return np.cumsum(steps.reshape(n_beams, width), axis=1)[:, :n_bins].astype(np.float32)
+
+
+def _beam_kernel(fan: FanGeometry, cfg: SonarConfig) -> np.ndarray:
+    """Receive beam pattern across cast beams: sinc^2 main lobe whose first null is at one
+    beam width, side lobes rescaled to ``side_lobe_db``."""
+    spacing = fan.horizontal_rad / (fan.beams - 1) * cfg.beam_stride
+    half = int(np.ceil(4.0 * fan.beam_width_rad / spacing))
+    x = np.arange(-half, half + 1) * spacing / fan.beam_width_rad
+    pattern = np.sinc(x) ** 2
+    uniform_side_lobe_db = -13.26
+    side = np.abs(x) > 1.0
+    pattern[side] *= 10.0 ** ((cfg.side_lobe_db - uniform_side_lobe_db) / 10.0)
+    return (pattern / pattern.sum()).astype(np.float32)

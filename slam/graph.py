@@ -1,0 +1,200 @@
+"""The factor graph under iSAM2: bookkeeping of factors, removal, residual checks, marginals,
+and the final batch Levenberg-Marquardt refinement.
+
+Keys are GTSAM symbols: ``x`` keyframe poses, ``l`` point landmarks, ``r`` pipe runs (Pose3,
+z along the axis), ``n`` net panels (OrientedPlane3).
+"""
+
+from __future__ import annotations
+
+import time
+from collections import deque
+from dataclasses import dataclass
+from typing import Any
+
+import gtsam
+import numpy as np
+
+from landmarks.association import chi2_gate
+from slam.backend_config import SolverConfig
+from slam.factors import whitened_chi2
+
+
+def X(index: int) -> int:
+    """Key of keyframe ``index``."""
+    return gtsam.symbol("x", index)
+
+
+def L(index: int) -> int:
+    """Key of point landmark ``index``."""
+    return gtsam.symbol("l", index)
+
+
+def R(index: int) -> int:
+    """Key of pipe run ``index``."""
+    return gtsam.symbol("r", index)
+
+
+def N(index: int) -> int:
+    """Key of net panel ``index``."""
+    return gtsam.symbol("n", index)
+
+
+_READERS = {"x": "Pose3", "r": "Pose3", "l": "Point3", "n": "OrientedPlane3"}
+
+
+@dataclass
+class FactorRecord:
+    """One factor handed to iSAM2, with what it came from."""
+
+    factor: gtsam.NonlinearFactor
+    tag: Any  # who owns it (e.g. the landmark and observation), for undoing an association
+    added_update: int
+    checked: bool  # False while its residual is still to be checked
+    isam_index: int = -1
+    removed: bool = False
+
+
+class SlamGraph:
+    """iSAM2 with a record of every factor, so wrong associations can be found and removed."""
+
+    def __init__(self, config: SolverConfig) -> None:
+        self.config = config
+        params = gtsam.ISAM2Params()
+        thresholds = gtsam.ISAM2ThresholdMap()
+        for symbol, dim, threshold in (
+            ("x", 6, config.relinearize_threshold),
+            ("l", 3, config.landmark_relinearize_threshold),
+            ("r", 6, config.landmark_relinearize_threshold),
+            ("n", 3, config.landmark_relinearize_threshold),
+        ):
+            thresholds.insert((symbol, np.full(dim, threshold)))
+        params.setRelinearizeThreshold(thresholds)
+        params.relinearizeSkip = config.relinearize_skip
+        self.isam = gtsam.ISAM2(params)
+        self.records: list[FactorRecord] = []
+        self._new_records: list[FactorRecord] = []
+        self._new_values = gtsam.Values()
+        self._to_remove: list[FactorRecord] = []
+        self._unchecked: deque[FactorRecord] = deque()  # in the order they entered iSAM2
+        self.updates = 0
+        self.update_ms: list[float] = []
+        self._marginals: dict[int, tuple[int, np.ndarray]] = {}
+
+    # ------------------------------------------------------------ building
+
+    def add_value(self, key: int, value: Any) -> None:
+        """A new variable with its initial value (inserted at the next update)."""
+        if self.has(key):
+            raise ValueError(f"graph: variable {gtsam.DefaultKeyFormatter(key)} already exists")
+        self._new_values.insert(key, value)
+
+    def add(
+        self, factor: gtsam.NonlinearFactor, tag: Any = None, check: bool = False
+    ) -> FactorRecord:
+        """Queue a factor; ``check`` asks for a residual check ``residual_check_delay`` updates later."""
+        record = FactorRecord(factor, tag, self.updates, checked=not check)
+        self._new_records.append(record)
+        return record
+
+    def remove(self, record: FactorRecord) -> None:
+        """Remove a factor at the next update (or drop it if it is still queued)."""
+        if record in self._new_records:
+            self._new_records.remove(record)
+            record.removed = True
+        elif not record.removed and record.isam_index >= 0:
+            self._to_remove.append(record)
+
+    def has(self, key: int) -> bool:
+        """Whether ``key`` is in the graph or queued for it."""
+        return self.isam.valueExists(key) or self._new_values.exists(key)
+
+    def update(self) -> float:
+        """Run one iSAM2 update with everything queued; returns its wall time in ms."""
+        if not self._new_records and not self._to_remove and self._new_values.empty():
+            return 0.0
+        graph = gtsam.NonlinearFactorGraph()
+        for record in self._new_records:
+            graph.add(record.factor)
+        params = gtsam.ISAM2UpdateParams()
+        params.removeFactorIndices = [r.isam_index for r in self._to_remove]
+        start = time.perf_counter()
+        result = self.isam.update(graph, self._new_values, params)
+        elapsed_ms = (time.perf_counter() - start) * 1e3
+        for record, index in zip(self._new_records, result.getNewFactorsIndices(), strict=True):
+            record.isam_index = int(index)
+        for record in self._to_remove:
+            record.removed = True
+        self.records.extend(self._new_records)
+        self._unchecked.extend(r for r in self._new_records if not r.checked)
+        self._new_records, self._to_remove = [], []
+        self._new_values = gtsam.Values()
+        self.updates += 1
+        self.update_ms.append(elapsed_ms)
+        return elapsed_ms
+
+    def relinearise(self) -> None:
+        """One more iSAM2 step with nothing new (relinearises what moved since the last)."""
+        self.isam.update()
+
+    # ------------------------------------------------------------ reading
+
+    def value(self, key: int) -> Any:
+        """The current estimate of one variable (typed by its symbol)."""
+        reader = _READERS[chr(gtsam.Symbol(key).chr())]
+        if not self.isam.valueExists(key):
+            return getattr(self._new_values, f"at{reader}")(key)
+        return getattr(self.isam, f"calculateEstimate{reader}")(key)
+
+    def values_of(self, keys: list[int]) -> gtsam.Values:
+        """A Values holding the current estimate of ``keys``."""
+        values = gtsam.Values()
+        for key in keys:
+            values.insert(key, self.value(key))
+        return values
+
+    def estimate(self) -> gtsam.Values:
+        """The whole current estimate."""
+        return self.isam.calculateEstimate()
+
+    def marginal(self, key: int) -> np.ndarray:
+        """Marginal covariance of ``key``, cached for ``marginals_every`` updates."""
+        cached = self._marginals.get(key)
+        if cached is not None and self.updates - cached[0] < self.config.marginals_every:
+            return cached[1]
+        covariance = self.isam.marginalCovariance(key)
+        self._marginals[key] = (self.updates, covariance)
+        return covariance
+
+    def active_graph(self) -> gtsam.NonlinearFactorGraph:
+        """Every factor in iSAM2 that has not been removed."""
+        graph = gtsam.NonlinearFactorGraph()
+        for record in self.records:
+            if not record.removed:
+                graph.add(record.factor)
+        return graph
+
+    # ------------------------------------------------------------ checks and refinement
+
+    def due_checks(self, delay: int, probability: float) -> list[FactorRecord]:
+        """Factors checked now (``delay`` updates after they entered) whose residual is too large."""
+        failed = []
+        while self._unchecked and self.updates - self._unchecked[0].added_update >= delay:
+            record = self._unchecked.popleft()
+            record.checked = True
+            if record.removed:
+                continue
+            values = self.values_of(list(record.factor.keys()))
+            threshold = chi2_gate(probability, record.factor.dim())
+            if whitened_chi2(record.factor, values) > threshold:
+                failed.append(record)
+        return failed
+
+    def batch_refine(self, max_iterations: int) -> tuple[gtsam.Values, float, float]:
+        """Levenberg-Marquardt from the iSAM2 estimate: (values, iSAM2 cost, batch cost)."""
+        graph = self.active_graph()
+        initial = self.estimate()
+        params = gtsam.LevenbergMarquardtParams()
+        params.setMaxIterations(max_iterations)
+        result = gtsam.LevenbergMarquardtOptimizer(graph, initial, params).optimize()
+        return result, float(graph.error(initial)), float(graph.error(result))

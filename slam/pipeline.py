@@ -1,0 +1,956 @@
+"""The backend: odometry, absolute measurements and landmark observations in; an optimised
+trajectory and a global map out.
+
+:class:`Backend` is the library object (the CLI only wraps it). Feed it in time order:
+``add_odometry``, ``add_absolute`` and ``add_observation``; ask ``trajectory()`` and ``map()``
+at any time; ``finish()`` runs the batch refinement. Per keyframe it:
+
+1. makes the keyframe from DR (``slam.keyframes``) and adds the DR ``BetweenFactorPose3`` and
+   the absolute factors (depth, roll/pitch, position fixes) near its stamp;
+2. attaches every observation DR now covers to its nearest keyframe, through the
+   interpolated DR delta (covariance inflated by the part of the interval it spans);
+3. associates each observation in the world frame (``landmarks.association``): a candidate
+   until confirmed, a graph factor once confirmed, a pending loop closure (PCM) when it
+   re-observes a landmark unseen for long;
+4. updates iSAM2, then removes the factors of associations whose residual is too large.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import gtsam
+import numpy as np
+from scipy.spatial.transform import Rotation
+from tqdm import tqdm
+
+from eval.config import EvaluationConfig
+from eval.map_metrics import evaluate_map
+from eval.metrics import evaluate as evaluate_trajectory
+from eval.trajectory import Trajectory, format_tum
+from frontends.observations import (
+    AbsoluteMeasurement,
+    AttitudeMeasurement,
+    DepthMeasurement,
+    LandmarkObservation,
+    Odometry,
+    PipeEnd,
+    PipeObservation,
+    PlaneObservation,
+    PointKind,
+    PointObservation,
+    PositionFix,
+)
+from frontends.oracle import ORACLE_MSGTYPE
+from frontends.oracle import decode as decode_oracle
+from landmarks.association import (
+    Associator,
+    PlaneTrack,
+    PointTrack,
+    RunTrack,
+    Track,
+    axis_fit,
+    chi2_gate,
+    consistent_subset,
+)
+from landmarks.map import build_map, point_id
+from landmarks.types import LandmarkMap
+from slam import factors
+from slam.backend_config import BackendConfig
+from slam.config import InfraslamConfig, dump_config
+from slam.graph import FactorRecord, L, N, R, SlamGraph, X
+from slam.keyframes import Keyframe, KeyframeEdge, Keyframer, compose_covariance
+from slam.mission import Mission, MissionError, pose_to_matrix, stamp_to_ns
+from slam.runfolder import atomic_write_json, atomic_write_text, create_run_folder, mission_name
+
+_NODE_KIND = {
+    PipeEnd.ELBOW: PointKind.ELBOW,
+    PipeEnd.TEE: PointKind.TEE,
+    PipeEnd.VALVE: PointKind.VALVE,
+    PipeEnd.END: PointKind.PIPE_END,
+}
+# Weak prior on a landmark whose every measurement was undone, so the graph stays solvable.
+_RETIRED_SIGMA = 100.0
+
+
+def _psd(matrix: np.ndarray) -> np.ndarray:
+    """The nearest positive semi-definite matrix (negative eigenvalues clipped)."""
+    values, vectors = np.linalg.eigh(0.5 * (matrix + matrix.T))
+    return (vectors * np.clip(values, 0.0, None)) @ vectors.T
+
+
+def _point_jacobian(rotation: np.ndarray, p_local: np.ndarray) -> np.ndarray:
+    """d(T p)/d(xi) (3, 6) for a right perturbation of ``T`` with rotation ``rotation``."""
+    return rotation @ np.hstack([-factors.skew(p_local), np.eye(3)])
+
+
+@dataclass
+class _Item:
+    """One observation attached to a keyframe, in that keyframe's body frame."""
+
+    frame: int
+    observation: LandmarkObservation
+    p_kf: np.ndarray  # (3,) a point, (N, 3) pipe samples, or the sensor origin for a plane
+    cov_kf: np.ndarray  # (3, 3) or (N, 3, 3)
+    plane_kf: gtsam.OrientedPlane3 | None = None
+    plane_cov: np.ndarray | None = None
+    world_R_sensor: np.ndarray = field(default_factory=lambda: np.eye(3))
+
+
+@dataclass
+class _LoopCandidate:
+    track: Track
+    item: _Item
+    frame: int
+    offset: np.ndarray  # implied correction of the vehicle position, world
+    covariance: np.ndarray
+
+
+@dataclass
+class BackendResult:
+    """What ``finish()`` returns: the final estimate and how it was reached."""
+
+    trajectory: Trajectory
+    dr_trajectory: Trajectory
+    map: LandmarkMap
+    isam2_cost: float
+    batch_cost: float
+    update_ms: list[float]
+    backend_s: float
+    stats: dict[str, int]
+
+
+class Backend:
+    """Incremental landmark SLAM over keyframes (iSAM2), batch-refined at the end."""
+
+    def __init__(
+        self,
+        config: BackendConfig,
+        base_T: Callable[[str], np.ndarray],
+        world_T_body0: np.ndarray | None = None,
+    ) -> None:
+        """``base_T(frame_id)`` gives ``base_T_sensor``; ``world_T_body0`` anchors the first
+        keyframe (identity by default, e.g. the first DR pose)."""
+        self.config = config
+        self.base_T = base_T
+        self.world_T_body0 = np.eye(4) if world_T_body0 is None else np.asarray(world_T_body0)
+        self.graph = SlamGraph(config.solver)
+        self.associator = Associator(config.association)
+        self.keyframer: Keyframer | None = None
+        self._observations: list[LandmarkObservation] = []
+        self._forced: dict[int, Track] = {}  # id(observation) -> track it is forced onto
+        self._absolute: dict[type, AbsoluteMeasurement] = {}
+        self._absolute_done: dict[type, int] = {}  # measurement type -> last keyframe given one
+        self._pose_cov: dict[int, np.ndarray] = {}
+        self._last_pose_cov: dict[int, np.ndarray] = {}  # track id -> pose covariance last seen
+        self._run_samples: dict[int, list[tuple[int, np.ndarray, FactorRecord]]] = {}
+        self._loops: list[_LoopCandidate] = []
+        self._touched: set[int] = set()
+        self._final: gtsam.Values | None = None
+        self._costs = (float("nan"), float("nan"))
+        self._busy_s = 0.0
+        self.stats = {
+            "keyframes": 0,
+            "observations": 0,
+            "factors_landmark": 0,
+            "undone": 0,
+            "loop_closures_accepted": 0,
+            "loop_closures_rejected": 0,
+            "unattached": 0,
+        }
+
+    # ------------------------------------------------------------ feeding
+
+    def add_odometry(self, odometry: Odometry) -> None:
+        """One DR increment; makes (and optimises) a keyframe when a threshold is crossed."""
+        start = time.perf_counter()
+        if self.keyframer is None:
+            self.keyframer = Keyframer(self.config.keyframes, self.world_T_body0, odometry.start_ns)
+            sigmas = np.asarray(self.config.dead_reckoning.initial_sigmas)
+            self.graph.add_value(X(0), gtsam.Pose3(self.world_T_body0))
+            self.graph.add(factors.pose_prior(X(0), self.world_T_body0, sigmas))
+            self._pose_cov[0] = np.diag(sigmas**2)
+            self._add_absolute_factors(self.keyframer.last)
+        edge = self.keyframer.add(odometry)
+        if edge is not None:
+            self._new_keyframe(edge)
+        self._busy_s += time.perf_counter() - start
+
+    def add_absolute(self, measurement: AbsoluteMeasurement) -> None:
+        """Depth, roll/pitch or a position fix; attached to the keyframe nearest in time."""
+        self._absolute[type(measurement)] = measurement
+        if self.keyframer is not None:
+            self._add_absolute_factors(self.keyframer.last)
+
+    def add_observation(
+        self, observation: LandmarkObservation, landmark: str | None = None
+    ) -> None:
+        """A landmark observation in its sensor frame; processed once DR covers its stamp.
+
+        ``landmark`` forces the association onto a map landmark id (e.g. an operator's
+        correction); the residual check still undoes it if the data disagree.
+        """
+        self._observations.append(observation)
+        if landmark is not None:
+            self._forced[id(observation)] = self._track_by_map_id(landmark)
+
+    # ------------------------------------------------------------ keyframes
+
+    def _new_keyframe(self, edge: KeyframeEdge) -> None:
+        index = edge.current.index
+        prior = self.graph.value(X(edge.previous.index))
+        self.graph.add_value(X(index), prior.compose(gtsam.Pose3(edge.previous_T_current)))
+        self.graph.add(
+            factors.odometry_factor(
+                X(edge.previous.index), X(index), edge.previous_T_current, edge.covariance
+            )
+        )
+        self._pose_cov[index] = compose_covariance(
+            self._pose_covariance(edge.previous.index), edge.previous_T_current, edge.covariance
+        )
+        self._add_absolute_factors(edge.current)
+        self._process_observations(edge.current.stamp_ns)
+        self._finish_keyframe(index)
+
+    def _finish_keyframe(self, index: int) -> None:
+        self._review_loops(index)
+        self.graph.update()
+        self.stats["keyframes"] += 1
+        for record in self.graph.due_checks(
+            self.config.association.residual_check_delay,
+            self.config.association.residual_probability,
+        ):
+            self._undo(record)
+        self._refresh_tracks(full=self.graph.updates % self.config.solver.marginals_every == 0)
+        self.associator.prune(index)
+
+    def _add_absolute_factors(self, keyframe: Keyframe) -> None:
+        cfg = self.config.factors
+        tolerance_ns = self.config.dead_reckoning.absolute_tolerance_s * 1e9
+        key = X(keyframe.index)
+        for kind, measurement in list(self._absolute.items()):
+            if self._absolute_done.get(kind) == keyframe.index:
+                continue
+            if abs(measurement.stamp_ns - keyframe.stamp_ns) > tolerance_ns:
+                continue
+            if isinstance(measurement, DepthMeasurement) and cfg.use_depth:
+                self.graph.add(
+                    factors.depth_factor(key, measurement.z_world_m, measurement.sigma_m)
+                )
+            elif isinstance(measurement, AttitudeMeasurement) and cfg.use_attitude:
+                self.graph.add(
+                    factors.attitude_factor(
+                        key, measurement.roll_rad, measurement.pitch_rad, measurement.sigma_rad
+                    )
+                )
+            elif isinstance(measurement, PositionFix) and cfg.use_position_fixes:
+                self.graph.add(
+                    factors.position_factor(key, measurement.p_world, measurement.covariance)
+                )
+            else:
+                continue
+            self._absolute_done[kind] = keyframe.index
+
+    def _pose_covariance(self, index: int) -> np.ndarray:
+        key = X(index)
+        if self.graph.isam.valueExists(key):
+            return self.graph.marginal(key)
+        return self._pose_cov[index]
+
+    # ------------------------------------------------------------ observations
+
+    def _process_observations(self, until_ns: int | None) -> None:
+        assert self.keyframer is not None
+        ready = [o for o in self._observations if until_ns is None or o.stamp_ns <= until_ns]
+        if not ready:
+            return
+        self._observations = [
+            o for o in self._observations if until_ns is not None and o.stamp_ns > until_ns
+        ]
+        for observation in sorted(ready, key=lambda o: o.stamp_ns):
+            keyframe, kf_T_body, delta_cov = self.keyframer.attach(observation.stamp_ns)
+            item = self._attach(observation, keyframe.index, kf_T_body, delta_cov)
+            self.stats["observations"] += 1
+            forced = self._forced.pop(id(observation), None)
+            if isinstance(observation, PointObservation):
+                self._associate_point(item, forced)
+            elif isinstance(observation, PipeObservation):
+                self._associate_pipe(item, forced)
+            else:
+                self._associate_plane(item, forced)
+
+    def _attach(
+        self,
+        observation: LandmarkObservation,
+        frame: int,
+        kf_T_body: np.ndarray,
+        delta_cov: np.ndarray,
+    ) -> _Item:
+        kf_T_sensor = kf_T_body @ self.base_T(observation.frame_id)
+        body_T_sensor = self.base_T(observation.frame_id)
+        world_R_kf = self.graph.value(X(frame)).rotation().matrix()
+        world_R_sensor = world_R_kf @ kf_T_sensor[:3, :3]
+        if isinstance(observation, PlaneObservation):
+            plane_sensor = gtsam.OrientedPlane3(
+                gtsam.Unit3(observation.normal), observation.distance_m
+            )
+            plane_kf = plane_sensor.transform(gtsam.Pose3(np.linalg.inv(kf_T_sensor)))
+            # DR delta inflation: its rotation tilts the normal, its translation shifts the offset.
+            normal_kf = plane_kf.normal().point3()
+            inflation = np.diag(
+                [
+                    delta_cov[0, 0] + delta_cov[1, 1],
+                    delta_cov[1, 1] + delta_cov[2, 2],
+                    normal_kf @ delta_cov[3:, 3:] @ normal_kf,
+                ]
+            )
+            return _Item(
+                frame,
+                observation,
+                kf_T_sensor[:3, 3],
+                np.zeros((3, 3)),
+                plane_kf,
+                observation.covariance + inflation,
+                world_R_sensor,
+            )
+        if isinstance(observation, PointObservation):
+            points, covs = observation.p_sensor[None, :], observation.covariance[None]
+        else:
+            points, covs = _resample(
+                observation.axis_sensor,
+                observation.covariances,
+                self.config.factors.max_pipe_samples,
+            )
+        p_body = points @ body_T_sensor[:3, :3].T + body_T_sensor[:3, 3]
+        p_kf = p_body @ kf_T_body[:3, :3].T + kf_T_body[:3, 3]
+        R_ks = kf_T_sensor[:3, :3]
+        cov_kf = np.einsum("ij,njk,lk->nil", R_ks, covs, R_ks)
+        for i, p in enumerate(p_body):
+            jac = _point_jacobian(kf_T_body[:3, :3], p)
+            cov_kf[i] += jac @ delta_cov @ jac.T
+        if isinstance(observation, PointObservation):
+            return _Item(frame, observation, p_kf[0], cov_kf[0], world_R_sensor=world_R_sensor)
+        return _Item(frame, observation, p_kf, cov_kf, world_R_sensor=world_R_sensor)
+
+    def _world(
+        self, item: _Item, p_kf: np.ndarray, cov_kf: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        pose = self.graph.value(X(item.frame))
+        rotation = pose.rotation().matrix()
+        return rotation @ p_kf + np.asarray(pose.translation()), rotation @ cov_kf @ rotation.T
+
+    def _drift(self, item: _Item, p_kf: np.ndarray) -> Callable[[Track], np.ndarray]:
+        """World covariance the vehicle accumulated since a track was last seen (at ``p_kf``)."""
+        now = self._pose_covariance(item.frame)
+        jac = _point_jacobian(self.graph.value(X(item.frame)).rotation().matrix(), p_kf)
+
+        def drift(track: Track) -> np.ndarray:
+            then = self._last_pose_cov.get(track.id)
+            relative = now if then is None else _psd(now - then)
+            return jac @ relative @ jac.T
+
+        return drift
+
+    def _seen(self, track: Track, item: _Item) -> None:
+        track.seen(item.frame)
+        self._last_pose_cov[track.id] = self._pose_covariance(item.frame)
+        self._touched.add(track.id)
+
+    def _route(self, track: Track, item: _Item, offset: np.ndarray | None, cov: np.ndarray) -> None:
+        """Confirmed: add the factor (or hold it as a loop closure); candidate: buffer it."""
+        if track.confirmed:
+            if offset is not None and self.associator.is_loop_closure(track, item.frame):
+                self._loops.append(_LoopCandidate(track, item, item.frame, offset, cov))
+                return
+            self._seen(track, item)
+            self._add_factor(track, item)
+            return
+        self._seen(track, item)
+        track.pending.append(item)
+        # A long-unconfirmed candidate keeps only its latest observations.
+        del track.pending[: -self.config.association.max_pending]
+        if isinstance(track, RunTrack):
+            self._refit_run(track)
+        if track.count >= self.config.association.confirm_count and self._determined(track):
+            self._promote(track)
+
+    def _refit_run(self, run: RunTrack) -> None:
+        """A candidate run's line from all its buffered observations (current poses)."""
+        samples, covs = [], []
+        for pending in run.pending:
+            pose = self.graph.value(X(pending.frame))
+            world_R_kf = pose.rotation().matrix()
+            samples.append(pending.p_kf @ world_R_kf.T + np.asarray(pose.translation()))
+            covs.append(world_R_kf @ pending.cov_kf @ world_R_kf.T)
+        run.point_world, run.direction_world, run.direction_cov = axis_fit(
+            np.vstack(samples), np.vstack(covs)
+        )
+
+    def _determined(self, track: Track) -> bool:
+        """Whether a candidate's geometry is known well enough to enter the graph.
+
+        A run's factors whiten its samples across the axis as estimated when they are made, so
+        a run whose tilt is still unknown (a sonar sees no elevation) must wait for a view that
+        fixes it (stereo, or another vantage point).
+        """
+        if not isinstance(track, RunTrack):
+            return True
+        sigma = float(np.sqrt(np.linalg.eigvalsh(track.direction_cov).max()))
+        return sigma <= self.config.association.run_confirm_direction_sigma_rad
+
+    def _associate_point(self, item: _Item, forced: Track | None) -> None:
+        observation = item.observation
+        assert isinstance(observation, PointObservation)
+        p_world, cov_world = self._world(item, item.p_kf, item.cov_kf)
+        drift = self._drift(item, item.p_kf)
+        track = forced or self.associator.match_point(observation.kind, p_world, cov_world, drift)
+        if track is None:
+            track = self.associator.new_point(observation.kind, p_world, cov_world, item.frame)
+        elif not track.confirmed:
+            track.fuse(p_world, cov_world)
+        assert isinstance(track, PointTrack)
+        if forced is None:
+            offset = track.p_world - p_world
+            self._route(track, item, offset, cov_world + track.covariance + drift(track))
+        else:
+            self._seen(track, item)
+            self._add_factor(track, item)
+
+    def _associate_pipe(self, item: _Item, forced: Track | None) -> None:
+        pose = self.graph.value(X(item.frame))
+        world_R_kf = pose.rotation().matrix()
+        samples_world = item.p_kf @ world_R_kf.T + np.asarray(pose.translation())
+        covs_world = world_R_kf @ item.cov_kf @ world_R_kf.T
+        drift = self._drift(item, item.p_kf.mean(axis=0))
+        run = forced or self.associator.match_run(samples_world, covs_world, drift)
+        if run is None:
+            run = self.associator.new_run(samples_world, covs_world, item.frame)
+        assert isinstance(run, RunTrack)
+        run.extend(samples_world)
+        # Pipes correct the vehicle only across their axis: no PCM, gating alone decides.
+        self._route(run, item, None, np.zeros((3, 3)))
+        if run.confirmed:
+            self._tie_ends(run, item, samples_world, covs_world)
+
+    def _associate_plane(self, item: _Item, forced: Track | None) -> None:
+        assert item.plane_kf is not None and item.plane_cov is not None
+        pose = self.graph.value(X(item.frame))
+        plane_world = item.plane_kf.transform(pose.inverse())
+        normal, distance = plane_world.normal().point3(), plane_world.distance()
+        cov2 = np.diag([0.5 * (item.plane_cov[0, 0] + item.plane_cov[1, 1]), item.plane_cov[2, 2]])
+        now = self._pose_covariance(item.frame)
+
+        def drift(track: Track) -> np.ndarray:
+            then = self._last_pose_cov.get(track.id)
+            relative = now if then is None else _psd(now - then)
+            rot = np.trace(relative[:3, :3]) / 3.0
+            return np.diag([rot, normal @ relative[3:, 3:] @ normal])
+
+        plane = forced or self.associator.match_plane(normal, distance, cov2, drift)
+        if plane is None:
+            plane = self.associator.new_plane(normal, distance, cov2, item.frame)
+        assert isinstance(plane, PlaneTrack)
+        sensor_world = pose.transformFrom(item.p_kf)
+        plane.points_world.append(sensor_world - (sensor_world @ normal - distance) * normal)
+        self._route(plane, item, None, cov2)
+
+    # ------------------------------------------------------------ graph edits
+
+    def _promote(self, track: Track) -> None:
+        """A confirmed candidate enters the graph with every buffered observation."""
+        if isinstance(track, PointTrack):
+            track.key = L(track.id)
+            self.graph.add_value(track.key, np.asarray(track.p_world))
+        elif isinstance(track, RunTrack):
+            track.key = R(track.id)
+            pose = factors.line_pose(track.point_world, track.direction_world)
+            self.graph.add_value(track.key, pose)
+            self.graph.add(factors.run_gauge_prior(track.key, pose, self.config.factors))
+        else:
+            assert isinstance(track, PlaneTrack)
+            track.key = N(track.id)
+            self.graph.add_value(
+                track.key, gtsam.OrientedPlane3(gtsam.Unit3(track.normal_world), track.distance_m)
+            )
+        pending, track.pending = track.pending, []
+        for item in pending:
+            self._add_factor(track, item)
+
+    def _add_factor(self, track: Track, item: _Item) -> None:
+        cfg = self.config.factors
+        pose_key = X(item.frame)
+        assert track.key is not None
+        if isinstance(track, PointTrack):
+            factor = factors.point_factor(pose_key, track.key, item.p_kf, item.cov_kf, cfg)
+            observation = item.observation
+            assert isinstance(observation, PointObservation)
+            track.add_attributes(observation.attributes, item.world_R_sensor)
+            if track.kind == PointKind.HOLE and track.panel is None:
+                self._tie_hole(track)
+        elif isinstance(track, RunTrack):
+            world_R_line = self.graph.value(track.key).rotation().matrix()
+            world_R_kf = self.graph.value(pose_key).rotation().matrix()
+            cross = factors.line_frame_covariances(world_R_kf, world_R_line, item.cov_kf)
+            factor = factors.pipe_factor(
+                pose_key, track.key, item.p_kf, factors.whitening(cross), cfg
+            )
+            observation = item.observation
+            assert isinstance(observation, PipeObservation)
+            track.diameters_m.append(observation.diameter_m)
+        else:
+            assert item.plane_kf is not None and item.plane_cov is not None
+            factor = factors.plane_factor(pose_key, track.key, item.plane_kf, item.plane_cov)
+        record = self.graph.add(factor, tag=(track, item), check=True)
+        if isinstance(track, RunTrack):
+            self._run_samples.setdefault(track.id, []).append((item.frame, item.p_kf, record))
+        track.observations += 1
+        self.stats["factors_landmark"] += 1
+
+    def _tie_ends(
+        self, run: RunTrack, item: _Item, samples_world: np.ndarray, covs_world: tuple
+    ) -> None:
+        """Tie the run to the point landmark at each real end of this observation."""
+        observation = item.observation
+        assert isinstance(observation, PipeObservation) and run.key is not None
+        for side, end in enumerate(observation.ends):
+            if end == PipeEnd.CUT or len(run.nodes) >= 2:
+                continue
+            index = 0 if side == 0 else -1
+            node = self.associator.match_point(
+                _NODE_KIND[end],
+                samples_world[index],
+                covs_world[index],
+                self._drift(item, item.p_kf[index]),
+            )
+            if node is None or not node.confirmed or node.id in run.nodes:
+                continue
+            run.nodes[node.id] = side
+            self.graph.add(
+                factors.node_on_line_factor(
+                    node.key, run.key, self.config.factors.node_on_line_sigma_m
+                )
+            )
+
+    def _tie_hole(self, hole: PointTrack) -> None:
+        """Tie a hole to the confirmed panel it lies on (chi-square on the plane distance)."""
+        for plane in self.associator.planes:
+            if not plane.confirmed:
+                continue
+            distance = float(plane.normal_world @ hole.p_world - plane.distance_m)
+            variance = (
+                plane.normal_world @ hole.covariance @ plane.normal_world + plane.covariance[1, 1]
+            )
+            if distance**2 / variance < chi2_gate(self.config.association.gate_probability, 1):
+                hole.panel = plane.id
+                self.graph.add(
+                    factors.point_on_plane_factor(
+                        hole.key, plane.key, self.config.factors.hole_on_plane_sigma_m
+                    )
+                )
+                return
+
+    def _undo(self, record: FactorRecord) -> None:
+        """Remove a factor whose residual shows a wrong association."""
+        track, item = record.tag
+        print("UNDO", type(track).__name__, track.id, item.frame, factors.whitened_chi2(record.factor, self.graph.values_of(list(record.factor.keys()))), record.factor.dim())
+        self.graph.remove(record)
+        track.observations -= 1
+        self.stats["undone"] += 1
+        if isinstance(track, RunTrack):
+            self._run_samples[track.id] = [
+                s for s in self._run_samples[track.id] if s[2] is not record
+            ]
+        if track.observations == 0:
+            # Every measurement of it was wrong: keep the graph solvable, drop it from the map.
+            track.retired = True
+            self.graph.add(self._weak_anchor(track, item))
+
+    def _weak_anchor(self, track: Track, item: _Item) -> gtsam.NonlinearFactor:
+        """A factor holding a retired landmark where it is, with no information to speak of."""
+        value = self.graph.value(track.key)
+        if isinstance(track, PointTrack):
+            noise = gtsam.noiseModel.Isotropic.Sigma(3, _RETIRED_SIGMA)
+            return gtsam.PriorFactorPoint3(track.key, value, noise)
+        if isinstance(track, RunTrack):
+            noise = gtsam.noiseModel.Isotropic.Sigma(6, _RETIRED_SIGMA)
+            return gtsam.PriorFactorPose3(track.key, value, noise)
+        # GTSAM has no plane prior: a near-zero-information plane measurement from a keyframe.
+        seen = value.transform(self.graph.value(X(item.frame)))
+        return factors.plane_factor(X(item.frame), track.key, seen, np.eye(3) * _RETIRED_SIGMA**2)
+
+    def _review_loops(self, frame: int) -> None:
+        """Accept a pairwise-consistent set of loop closures once it has enough support."""
+        if not self._loops:
+            return
+        cfg = self.config.association
+        offsets = np.array([c.offset for c in self._loops])
+        covs = np.array([c.covariance for c in self._loops])
+        clique = [self._loops[i] for i in consistent_subset(offsets, covs, cfg.pcm_probability)]
+        landmarks = {c.track.id for c in clique}
+        frames = {c.frame for c in clique}
+        if len(landmarks) >= cfg.pcm_min_landmarks or len(frames) >= cfg.pcm_min_frames:
+            for candidate in clique:
+                self._seen(candidate.track, candidate.item)
+                self._add_factor(candidate.track, candidate.item)
+            self.stats["loop_closures_accepted"] += len(clique)
+            self.stats["loop_closures_rejected"] += len(self._loops) - len(clique)
+            self._loops = []
+            return
+        expired = [c for c in self._loops if frame - c.frame >= cfg.pcm_window_keyframes]
+        self.stats["loop_closures_rejected"] += len(expired)
+        self._loops = [c for c in self._loops if frame - c.frame < cfg.pcm_window_keyframes]
+
+    def _refresh_tracks(self, full: bool) -> None:
+        """Copy the graph estimate into the tracks used for association."""
+        if full:
+            tracks = [t for ts in self.associator.points.values() for t in ts]
+            tracks += self.associator.runs + self.associator.planes
+        else:
+            tracks = [t for t in self._all_tracks() if t.id in self._touched]
+        self._touched = set()
+        for track in tracks:
+            if not track.confirmed or not self.graph.isam.valueExists(track.key):
+                continue
+            value = self.graph.value(track.key)
+            if isinstance(track, PointTrack):
+                track.p_world = np.asarray(value)
+            elif isinstance(track, RunTrack):
+                track.point_world = np.asarray(value.translation())
+                track.direction_world = value.rotation().matrix()[:, 2]
+            else:
+                track.normal_world, track.distance_m = value.normal().point3(), value.distance()
+
+    def _all_tracks(self) -> list[Track]:
+        tracks: list[Track] = [t for ts in self.associator.points.values() for t in ts]
+        return tracks + self.associator.runs + self.associator.planes
+
+    def _track_by_map_id(self, landmark: str) -> Track:
+        for track in self._all_tracks():
+            map_id = point_id(track) if isinstance(track, PointTrack) else None
+            if isinstance(track, RunTrack):
+                map_id = f"run-{track.id}"
+            elif isinstance(track, PlaneTrack):
+                map_id = f"panel-{track.id}"
+            if map_id == landmark and track.confirmed:
+                return track
+        raise ValueError(f"add_observation: no confirmed landmark {landmark!r} in the map")
+
+    # ------------------------------------------------------------ results
+
+    def _value(self, key: int) -> Any:
+        if self._final is not None and self._final.exists(key):
+            reader = {"x": "Pose3", "r": "Pose3", "l": "Point3", "n": "OrientedPlane3"}
+            return getattr(self._final, f"at{reader[chr(gtsam.Symbol(key).chr())]}")(key)
+        return self.graph.value(key)
+
+    def trajectory(self) -> Trajectory:
+        """The current estimate of every keyframe pose."""
+        if self.keyframer is None:
+            return Trajectory(np.zeros(0, dtype=np.int64), np.zeros((0, 4, 4)))
+        keyframes = self.keyframer.keyframes
+        poses = np.array([self._value(X(kf.index)).matrix() for kf in keyframes])
+        return Trajectory(np.array([kf.stamp_ns for kf in keyframes]), poses)
+
+    def dr_trajectory(self) -> Trajectory:
+        """Dead reckoning at the keyframe stamps."""
+        if self.keyframer is None:
+            return Trajectory(np.zeros(0, dtype=np.int64), np.zeros((0, 4, 4)))
+        keyframes = self.keyframer.keyframes
+        return Trajectory(
+            np.array([kf.stamp_ns for kf in keyframes]),
+            np.array([kf.world_T_body_dr for kf in keyframes]),
+        )
+
+    def map(self) -> LandmarkMap:
+        """The global map from the current estimate."""
+        return build_map(self.associator, _Estimate(self))
+
+    def finish(self) -> BackendResult:
+        """Process what is left, then refine with batch Levenberg-Marquardt."""
+        start = time.perf_counter()
+        if self.keyframer is not None:
+            self._process_observations(None)
+            self._review_loops(self.keyframer.last.index)
+            self.graph.update()
+            # The factors added last get their residual check too, after a few relinearisations.
+            for _ in range(self.config.association.residual_check_delay):
+                self.graph.relinearise()
+            for record in self.graph.due_checks(0, self.config.association.residual_probability):
+                self._undo(record)
+            self.graph.update()
+            self.stats["unattached"] = len(self._observations)
+            if self.config.solver.batch_refinement:
+                self._final, *costs = self.graph.batch_refine(
+                    self.config.solver.batch_max_iterations
+                )
+                self._costs = (costs[0], costs[1])
+            else:
+                cost = float(self.graph.active_graph().error(self.graph.estimate()))
+                self._costs = (cost, cost)
+        self._busy_s += time.perf_counter() - start
+        return BackendResult(
+            trajectory=self.trajectory(),
+            dr_trajectory=self.dr_trajectory(),
+            map=self.map(),
+            isam2_cost=self._costs[0],
+            batch_cost=self._costs[1],
+            update_ms=list(self.graph.update_ms),
+            backend_s=self._busy_s,
+            stats=dict(self.stats),
+        )
+
+
+class _Estimate:
+    """The backend's estimate as :class:`landmarks.map.MapEstimate` needs it."""
+
+    def __init__(self, backend: Backend) -> None:
+        self.backend = backend
+
+    def _marginal(self, key: int) -> np.ndarray | None:
+        try:
+            return self.backend.graph.marginal(key)
+        except RuntimeError:  # not yet in iSAM2 (queued for the next update)
+            return None
+
+    def point(self, track: PointTrack) -> tuple[np.ndarray, np.ndarray | None]:
+        return np.asarray(self.backend._value(track.key)), self._marginal(track.key)
+
+    def run(self, track: RunTrack) -> tuple[np.ndarray, np.ndarray]:
+        samples = []
+        for frame, p_kf, _ in self.backend._run_samples.get(track.id, []):
+            world_T_kf = self.backend._value(X(frame)).matrix()
+            samples.append(p_kf @ world_T_kf[:3, :3].T + world_T_kf[:3, 3])
+        return self.backend._value(track.key).matrix(), np.vstack(samples)
+
+    def plane(self, track: PlaneTrack) -> tuple[np.ndarray, float, np.ndarray | None]:
+        value = self.backend._value(track.key)
+        return value.normal().point3(), float(value.distance()), self._marginal(track.key)
+
+
+def _resample(
+    axis: np.ndarray, covs: np.ndarray, max_samples: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """At most ``max_samples`` axis samples, evenly spread and keeping both ends."""
+    if axis.shape[0] <= max_samples:
+        return axis, covs
+    keep = np.unique(np.round(np.linspace(0, axis.shape[0] - 1, max_samples)).astype(int))
+    return axis[keep], covs[keep]
+
+
+# ---------------------------------------------------------------- missions
+
+
+@dataclass
+class _DeadReckoningStream:
+    """nav_msgs/Odometry poses -> Odometry increments (covariance from the twist, see sim)."""
+
+    config: BackendConfig
+    last: tuple[int, np.ndarray] | None = None
+
+    def increment(self, stamp_ns: int, world_T_body: np.ndarray, twist_cov: np.ndarray) -> Odometry | None:
+        previous, self.last = self.last, (stamp_ns, world_T_body)
+        if previous is None or stamp_ns <= previous[0]:
+            return None
+        dt = (stamp_ns - previous[0]) * 1e-9
+        # ROS order (x y z, rx ry rz) -> GTSAM tangent order (rx ry rz, x y z).
+        order = [3, 4, 5, 0, 1, 2]
+        covariance = twist_cov[np.ix_(order, order)] * dt**2
+        if not np.all(np.isfinite(covariance)) or np.linalg.eigvalsh(covariance).min() <= 0.0:
+            dr = self.config.dead_reckoning
+            covariance = np.diag(
+                [dr.rotation_sigma_per_sqrt_s**2 * dt] * 3 + [dr.translation_sigma_per_sqrt_s**2 * dt] * 3
+            )
+        delta = np.linalg.inv(previous[1]) @ world_T_body
+        return Odometry(previous[0], stamp_ns, delta, covariance)
+
+
+def _attitude(message: Any, stamp_ns: int) -> AttitudeMeasurement | None:
+    """Roll and pitch of a sensor_msgs/Imu (None when it has no orientation, REP 145)."""
+    cov = np.asarray(message.orientation_covariance, dtype=float)
+    if cov[0] < 0.0:
+        return None
+    q = message.orientation
+    roll, pitch, _ = Rotation.from_quat([q.x, q.y, q.z, q.w]).as_euler("xyz")
+    sigma = float(np.sqrt(max(cov[0], cov[4], 1e-12)))
+    return AttitudeMeasurement(stamp_ns, float(roll), float(pitch), sigma)
+
+
+def _depth(message: Any, stamp_ns: int) -> DepthMeasurement:
+    """World z of base_link from geometry_msgs/PoseWithCovarianceStamped (variance in [14])."""
+    sigma = float(np.sqrt(max(float(message.pose.covariance[14]), 1e-12)))
+    return DepthMeasurement(stamp_ns, float(message.pose.pose.position.z), sigma)
+
+
+@dataclass
+class MissionRun:
+    """What :func:`run_mission` produced."""
+
+    run_dir: Path
+    result: BackendResult | None
+    metrics: dict[str, Any]
+
+
+def _observation_topics(mission: Mission, config: InfraslamConfig, frontends: str) -> list[str]:
+    if frontends == "oracle":
+        prefix = config.mission.topics.oracle_prefix.rstrip("/") + "/"
+        topics = [
+            t.name for t in mission.topics() if t.name.startswith(prefix) and t.msgtype == ORACLE_MSGTYPE
+        ]
+        if not topics:
+            raise MissionError(
+                f"{mission.path}: no oracle topics under {prefix!r} (std_msgs/msg/String); "
+                "record the mission with the simulator or use --frontends sensors"
+            )
+        return topics
+    raise MissionError(
+        f"{mission.path}: --frontends sensors: no sensor frontend is wired into the backend yet "
+        "(frontends/stereo.py and frontends/sonar.py expose no common per-message interface); "
+        "use --frontends oracle"
+    )
+
+
+def run_mission(
+    mission_path: str | Path,
+    config: InfraslamConfig,
+    run_dir: str | Path | None = None,
+    frontends: str = "oracle",
+    progress: bool = True,
+) -> MissionRun:
+    """Run the backend over a recording and write the run folder (see DESIGN.md).
+
+    Writes ``config.yaml``, ``trajectory_slam.tum``, ``trajectory_dr.tum``,
+    ``trajectory_gt.tum`` (when the ground-truth topic exists), ``map.json`` and
+    ``metrics.json``. When the run fails midway, what was computed so far is written (with
+    ``metrics.json`` saying ``"complete": false``) and the error is raised again.
+    """
+    mission_path = Path(mission_path)
+    name = config.mission.name or mission_name(mission_path)
+    out = Path(run_dir) if run_dir is not None else create_run_folder(config.output.root, name)
+    out.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(out / "config.yaml", dump_config(config))
+    topics = config.mission.topics
+    backend: Backend | None = None
+    ground_truth: list[tuple[int, np.ndarray]] = []
+    waiting: list[LandmarkObservation] = []
+    result: BackendResult | None = None
+    try:
+        with Mission(mission_path) as mission:
+            observation_topics = _observation_topics(mission, config, frontends)
+            if not mission.has_topic(topics.odometry):
+                raise MissionError(f"{mission_path}: odometry topic {topics.odometry!r} not found")
+            optional = [t for t in (topics.imu, topics.depth, topics.ground_truth) if mission.has_topic(t)]
+            wanted = [topics.odometry, *optional, *observation_topics]
+            counts = {t.name: t.count for t in mission.topics()}
+            start_ns = min(t.first_ns for t in mission.topics() if t.first_ns is not None)
+            start = start_ns + int(config.mission.start_offset_s * 1e9)
+            stop = start + int(config.mission.duration_s * 1e9) if config.mission.duration_s else None
+            dead_reckoning = _DeadReckoningStream(config.backend)
+            messages = mission.messages(wanted, start_ns=start, stop_ns=stop)
+            for item in tqdm(messages, total=sum(counts[t] for t in wanted), unit="msg",
+                             desc="backend", disable=not progress):
+                message = item.message
+                if item.topic in observation_topics:
+                    waiting.extend(decode_oracle(message))
+                    continue
+                stamp_ns = stamp_to_ns(message.header.stamp)
+                if item.topic == topics.ground_truth:
+                    ground_truth.append((stamp_ns, pose_to_matrix(message.pose.pose)))
+                elif item.topic == topics.odometry:
+                    pose = pose_to_matrix(message.pose.pose)
+                    twist_cov = np.asarray(message.twist.covariance, dtype=float).reshape(6, 6)
+                    if backend is None:
+                        backend = Backend(config.backend, config.rig.base_T, world_T_body0=pose)
+                    increment = dead_reckoning.increment(stamp_ns, pose, twist_cov)
+                    if increment is not None:
+                        backend.add_odometry(increment)
+                elif item.topic == topics.imu and backend is not None:
+                    attitude = _attitude(message, stamp_ns)
+                    if attitude is not None:
+                        backend.add_absolute(attitude)
+                elif item.topic == topics.depth and backend is not None:
+                    backend.add_absolute(_depth(message, stamp_ns))
+                if backend is not None and waiting:
+                    for observation in waiting:
+                        backend.add_observation(observation)
+                    waiting = []
+        if backend is None:
+            raise MissionError(f"{mission_path}: no messages on the odometry topic {topics.odometry!r}")
+        result = backend.finish()
+    except BaseException as error:
+        failure = {"complete": False, "error": f"{type(error).__name__}: {error}"}
+        try:
+            metrics = _write_outputs(out, mission_path, config, backend, result, ground_truth)
+        except Exception as secondary:  # keep the first error; say why the rest is missing
+            metrics = {"outputs_error": f"{type(secondary).__name__}: {secondary}"}
+        atomic_write_json(out / "metrics.json", {**metrics, **failure})
+        raise
+    metrics = _write_outputs(out, mission_path, config, backend, result, ground_truth)
+    return MissionRun(out, result, metrics)
+
+
+def _write_outputs(
+    out: Path,
+    mission_path: Path,
+    config: InfraslamConfig,
+    backend: Backend | None,
+    result: BackendResult | None,
+    ground_truth: list[tuple[int, np.ndarray]],
+) -> dict[str, Any]:
+    """Write trajectories, map and metrics for what exists; returns the metrics."""
+    metrics: dict[str, Any] = {"complete": result is not None, "mission": str(mission_path)}
+    if backend is None:
+        atomic_write_json(out / "metrics.json", metrics)
+        return metrics
+    slam = result.trajectory if result is not None else backend.trajectory()
+    dr = backend.dr_trajectory()
+    estimated_map = result.map if result is not None else backend.map()
+    atomic_write_text(out / "trajectory_slam.tum", format_tum(slam))
+    atomic_write_text(out / "trajectory_dr.tum", format_tum(dr))
+    atomic_write_json(out / "map.json", estimated_map.to_json())
+    gt = None
+    if ground_truth:
+        ground_truth.sort(key=lambda pair: pair[0])
+        gt = Trajectory(np.array([s for s, _ in ground_truth]), np.array([p for _, p in ground_truth]))
+        atomic_write_text(out / "trajectory_gt.tum", format_tum(gt))
+    metrics.update(
+        evaluate_run(slam, dr, gt, estimated_map, mission_path.parent / "ground_truth" / "map.json",
+                     config.evaluation)
+    )
+    update_ms = np.asarray(backend.graph.update_ms)
+    metrics["runtime"] = {
+        "isam2_update_ms_median": float(np.median(update_ms)) if update_ms.size else None,
+        "isam2_update_ms_p99": float(np.percentile(update_ms, 99)) if update_ms.size else None,
+        "backend_s": result.backend_s if result is not None else backend._busy_s,
+    }
+    if result is not None:
+        gap = (result.isam2_cost - result.batch_cost) / max(result.batch_cost, 1e-12)
+        metrics["backend"] = {
+            **result.stats, "isam2_cost": result.isam2_cost, "batch_cost": result.batch_cost,
+            "isam2_batch_cost_gap": gap,
+        }
+    atomic_write_json(out / "metrics.json", metrics)
+    return metrics
+
+
+def evaluate_run(
+    slam: Trajectory,
+    dr: Trajectory,
+    gt: Trajectory | None,
+    estimated_map: LandmarkMap,
+    gt_map_path: Path,
+    config: EvaluationConfig,
+) -> dict[str, Any]:
+    """Trajectory metrics (SLAM and DR against GT) and map metrics (against the GT map)."""
+    metrics: dict[str, Any] = {}
+    if gt is not None and len(slam) >= 3:
+        metrics["trajectory"] = {}
+        for name, estimate in (("slam", slam), ("dr", dr)):
+            result = evaluate_trajectory(gt, estimate, config).to_json()
+            metrics["trajectory"][name] = {"ate_rmse_m": result["ate"]["rmse"], **result}
+    if gt_map_path.is_file():
+        metrics.update(evaluate_map(estimated_map, LandmarkMap.load(gt_map_path), config))
+    return metrics

@@ -1,0 +1,268 @@
+"""Simulated sensors: stereo depth noise, sonar returns and shadows, LiDAR rings, camera holes,
+schedules and message round trips."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from frontends.observations import PipeEnd, PointKind
+from landmarks.types import LandmarkMap, PipeRun
+from sim.layout import Seabed
+from sim.layout import build_world as build_layout
+from sim.sensors import SensorSuite
+from sim.sensors.labels import LabelClass
+from slam.config import InfraslamConfig
+from slam.mission import image_to_array, pointcloud2_to_array, sonar_image_to_fan, typestore
+
+SEABED_Z = -20.0
+PIPE_X = 5.0
+PIPE_DIAMETER = 0.22
+
+
+def _pose(x: float, y: float, z: float, yaw: float = 0.0) -> np.ndarray:
+    transform = np.eye(4)
+    c, s = np.cos(yaw), np.sin(yaw)
+    transform[:3, :3] = [[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]
+    transform[:3, 3] = [x, y, z]
+    return transform
+
+
+def _config(*sensors: str) -> InfraslamConfig:
+    cfg = InfraslamConfig()
+    for name in ("stereo", "sonar", "lidar", "camera"):
+        getattr(cfg.sim.sensors, name).enabled = name in sensors
+    return cfg
+
+
+def _flat_world() -> tuple[LandmarkMap, Seabed]:
+    """A flat seabed with one pipe along y at x = PIPE_X, lying on it."""
+    seabed = Seabed(SEABED_Z, np.zeros(1), np.zeros((1, 2)), np.zeros(1))
+    z = SEABED_Z + PIPE_DIAMETER / 2
+    run = PipeRun(
+        "run-0",
+        np.array([PIPE_X, -15.0, z]),
+        np.array([PIPE_X, 15.0, z]),
+        PIPE_DIAMETER,
+        PipeEnd.CUT,
+        PipeEnd.CUT,
+    )
+    return LandmarkMap(pipe_runs=[run]), seabed
+
+
+def _by_topic(messages):
+    return {topic: message for topic, _, message in messages}
+
+
+@pytest.fixture(scope="module")
+def layout():
+    return build_layout(InfraslamConfig().sim.world, seed=5)
+
+
+def test_stereo_depth_noise_grows_with_range_squared():
+    gt_map, seabed = _flat_world()
+    cfg = _config("stereo")
+    suite = SensorSuite(gt_map, seabed, cfg, np.random.default_rng(1))
+    camera_below_base = -cfg.rig.base_T("stereo")[2, 3]
+    spread = {}
+    for height in (1.2, 2.4):
+        # Far from the pipe, looking straight down on flat sand: every pixel's true depth is
+        # the camera height, so the spread of z is the depth noise.
+        base_z = SEABED_Z + height + camera_below_base
+        messages = _by_topic(suite.render(_pose(-5.0, 0.0, base_z), int(height * 1e10)))
+        cloud = pointcloud2_to_array(messages[cfg.mission.topics.stereo_cloud])
+        assert len(cloud) > 5000
+        np.testing.assert_allclose(np.median(cloud["z"]), height, atol=0.01)
+        spread[height] = np.std(cloud["z"])
+    # Depth sigma = z^2 sigma_d / (f B): twice the range, four times the noise.
+    assert 3.0 < spread[2.4] / spread[1.2] < 5.5
+    stereo = cfg.sim.sensors.stereo
+    expected = 2.4**2 * stereo.disparity_noise_px / (stereo.focal_px * stereo.baseline_m)
+    np.testing.assert_allclose(spread[2.4], expected, rtol=0.25)
+
+
+def test_stereo_labels_lie_on_the_pipe_and_the_seabed():
+    gt_map, seabed = _flat_world()
+    cfg = _config("stereo")
+    suite = SensorSuite(gt_map, seabed, cfg, np.random.default_rng(2))
+    world_T_body = _pose(PIPE_X - 0.3, 0.0, SEABED_Z + 1.8, yaw=np.pi / 2)
+    messages = _by_topic(suite.render(world_T_body, 0))
+    cloud = pointcloud2_to_array(messages[cfg.mission.topics.stereo_cloud])
+    labels = pointcloud2_to_array(messages["/sim/labels/stereo"])
+    assert len(labels) == len(cloud) and 20_000 < len(cloud) < 45_000
+    np.testing.assert_array_equal(labels["x"], cloud["x"])
+    xyz = np.column_stack([cloud["x"], cloud["y"], cloud["z"]]).astype(float)
+    world_T_stereo = world_T_body @ cfg.rig.base_T("stereo")
+    p_world = xyz @ world_T_stereo[:3, :3].T + world_T_stereo[:3, 3]
+    pipe = labels["class"] == LabelClass.PIPE
+    assert pipe.sum() > 1000 and np.all(labels["instance"][pipe] == 1)
+    radial = np.hypot(p_world[pipe, 0] - PIPE_X, p_world[pipe, 2] - (SEABED_Z + PIPE_DIAMETER / 2))
+    assert abs(np.median(radial) - PIPE_DIAMETER / 2) < 0.005
+    sand = labels["class"] == LabelClass.SEABED
+    assert abs(np.median(p_world[sand, 2]) - SEABED_Z) < 0.005
+    # Yellow pipe, not sand-coloured: red and green dominate blue on the pipe.
+    rgb = cloud["rgb"].view("<u4")
+    red, blue = (rgb >> 16) & 255, rgb & 255
+    assert np.median(red[pipe].astype(int) - blue[pipe]) > 30
+    # The occlusion and lamp shadows beside the pipe leave gaps: no points are labelled where
+    # the right camera cannot see.
+    assert len(cloud) < 0.95 * (cfg.sim.sensors.stereo.width_px // 4) * (
+        cfg.sim.sensors.stereo.height_px // 4
+    )
+
+
+def test_sonar_shows_the_pipe_return_and_its_shadow():
+    gt_map, seabed = _flat_world()
+    cfg = _config("sonar")
+    suite = SensorSuite(gt_map, seabed, cfg, np.random.default_rng(3))
+    world_T_body = _pose(0.0, 0.0, SEABED_Z + 2.0)
+    messages = _by_topic(suite.render(world_T_body, 0))
+    fan = sonar_image_to_fan(messages[cfg.mission.topics.sonar_image])
+    labels = image_to_array(messages["/sim/labels/sonar"])
+    assert labels.shape == fan.intensity.shape == (len(fan.ranges_m), 512)
+    # The sonar frame is FLU and tilted down: predict the ranges in the central beams.
+    origin = (world_T_body @ cfg.rig.base_T("sonar"))[:3, 3]
+    dx, dz = PIPE_X - origin[0], origin[2] - (SEABED_Z + PIPE_DIAMETER / 2)
+    front = np.hypot(dx, dz) - PIPE_DIAMETER / 2
+    # The shadow ends where the ray grazing the pipe top meets the seabed.
+    top = SEABED_Z + PIPE_DIAMETER
+    shadow_end_x = dx * (origin[2] - SEABED_Z) / (origin[2] - top)
+    shadow_end = np.hypot(shadow_end_x, origin[2] - SEABED_Z)
+    central = np.abs(fan.azimuths_rad) < np.radians(10.0)
+
+    def window(low: float, high: float) -> np.ndarray:
+        rows = (fan.ranges_m >= low) & (fan.ranges_m < high)
+        return fan.intensity[np.ix_(rows, central)]
+
+    seabed_before = window(front - 0.8, front - 0.2).mean()
+    pipe_return = window(front - 0.05, front + 0.15).mean()
+    shadow = window(front + 0.3, shadow_end - 0.1).mean()
+    seabed_after = window(shadow_end + 0.2, shadow_end + 1.0).mean()
+    # 8-bit log display: 25 levels are about 3 dB.
+    assert pipe_return > seabed_before + 30
+    assert shadow < seabed_before - 40 and seabed_after > shadow + 30
+    rows = (fan.ranges_m >= front - 0.05) & (fan.ranges_m < front + 0.15)
+    assert np.mean(labels[np.ix_(rows, central)] == LabelClass.PIPE) > 0.3
+    rows = (fan.ranges_m >= front + 0.3) & (fan.ranges_m < shadow_end - 0.1)
+    assert not np.any(labels[np.ix_(rows, central)] == LabelClass.PIPE)
+
+
+def test_lidar_rings_and_wall_inside_the_sewer(layout):
+    cfg = _config("lidar")
+    suite = SensorSuite(layout.map, layout.seabed, cfg, np.random.default_rng(4))
+    index = next(i for i, r in enumerate(layout.map.pipe_runs) if r.id.startswith("sewer"))
+    run = layout.map.pipe_runs[index]
+    axis_point = run.p0_world + 3.0 * run.direction_world
+    world_T_body = _pose(*(axis_point - [0.0, 0.0, 0.12]))
+    messages = _by_topic(suite.render(world_T_body, 0))
+    scan = pointcloud2_to_array(messages[cfg.mission.topics.lidar_cloud])
+    labels = pointcloud2_to_array(messages["/sim/labels/lidar"])
+    lidar = cfg.sim.sensors.lidar
+    assert 0.9 * (1 - lidar.dropout) * 16 * 1800 < len(scan) <= 16 * 1800
+    elevation = np.arctan2(scan["z"], np.hypot(scan["x"], scan["y"]))
+    rings = np.linspace(*lidar.vertical_fov_rad, lidar.rings)
+    assert set(np.unique(scan["ring"])) == set(range(16))
+    np.testing.assert_allclose(elevation, rings[scan["ring"]], atol=1e-4)
+    azimuth = np.mod(np.arctan2(scan["y"], scan["x"]), 2 * np.pi)
+    steps = azimuth / lidar.azimuth_resolution_rad
+    np.testing.assert_allclose(steps, np.round(steps), atol=1e-2)
+    # Wall points are at the sewer radius from its axis (with +-3 cm range noise).
+    world_T_lidar = world_T_body @ cfg.rig.base_T("lidar")
+    xyz = np.column_stack([scan["x"], scan["y"], scan["z"]]).astype(float)
+    p_world = xyz @ world_T_lidar[:3, :3].T + world_T_lidar[:3, 3]
+    wall = labels["class"] == LabelClass.SEWER_WALL
+    rel = p_world[wall] - run.p0_world
+    radial = np.linalg.norm(rel - np.outer(rel @ run.direction_world, run.direction_world), axis=1)
+    assert abs(np.median(radial) - run.diameter_m / 2) < 0.01
+    # Outside the sewer the LiDAR is silent.
+    assert suite.render(_pose(0.0, 0.0, -18.0), 10**9) == []
+
+
+def test_camera_sees_a_hole_in_the_dark_net(layout):
+    cfg = _config("camera")
+    suite = SensorSuite(layout.map, layout.seabed, cfg, np.random.default_rng(5))
+    hole_index, hole = next(
+        (i, p) for i, p in enumerate(layout.map.points) if p.kind == PointKind.HOLE
+    )
+    camera_ahead = cfg.rig.base_T("camera")[0, 3]
+    # Facing the panel (normal -y) from 1 m, camera centred on the hole.
+    world_T_body = _pose(
+        hole.p_world[0], hole.p_world[1] - 1.0 - camera_ahead, hole.p_world[2], np.pi / 2
+    )
+    messages = _by_topic(suite.render(world_T_body, 0))
+    image = image_to_array(messages[cfg.mission.topics.camera_image])
+    mask = image_to_array(messages["/sim/labels/camera"])
+    info = messages[cfg.mission.topics.camera_info]
+    assert image.shape == (480, 640, 3) and mask.shape == (480, 640)
+    assert info.k[0] == pytest.approx(320 / np.tan(cfg.sim.sensors.camera.horizontal_fov_rad / 2))
+    holes = json.loads(messages["/sim/labels/camera_holes"].data)["holes"]
+    seen = {h["id"]: h for h in holes}
+    assert hole.id in seen and seen[hole.id]["instance"] == hole_index + 1
+    u0, v0, u1, v1 = seen[hole.id]["box"]
+    assert u0 < 320 < u1 and v0 < 240 < v1
+    np.testing.assert_allclose(seen[hole.id]["p_camera"], [0.0, 0.0, 1.0], atol=0.01)
+    assert mask[240, 320] == LabelClass.HOLE
+    # Seed 003: the net is darker than the water behind it, most clearly in blue.
+    blue = image[..., 2].astype(float)
+    assert blue[mask == LabelClass.NET].mean() < blue[mask == LabelClass.HOLE].mean() - 15
+    assert 0.1 < np.mean(mask == LabelClass.NET) < 0.6
+
+
+def test_each_sensor_keeps_its_own_rate_and_world(layout, tmp_path):
+    cfg = _config("stereo", "sonar", "lidar", "camera")
+    suite = SensorSuite(layout.map, layout.seabed, cfg, np.random.default_rng(6))
+    topics = dict(suite.connections())
+    assert topics[cfg.mission.topics.sonar_image] == "marine_acoustic_msgs/msg/ProjectedSonarImage"
+    counts: dict[str, int] = {}
+    # 2 s over the pipe field at the trajectory's 50 Hz.
+    for k in range(100):
+        x = -1.0 + 0.4 * k / 50
+        for topic, _, _ in suite.render(_pose(x, 0.0, -18.0), k * 20_000_000):
+            counts[topic] = counts.get(topic, 0) + 1
+    assert counts[cfg.mission.topics.stereo_cloud] == 2  # 1 Hz
+    assert counts[cfg.mission.topics.sonar_image] == 10  # 5 Hz
+    assert cfg.mission.topics.lidar_cloud not in counts
+    assert cfg.mission.topics.camera_image not in counts
+    stats = suite.stats()
+    assert stats["stereo"].frames == 2 and stats["lidar"].frames == 0
+    written = suite.previews(tmp_path)
+    assert {p.name for p in written} == {"preview_stereo.png", "preview_sonar.png"}
+    assert all(p.stat().st_size > 10_000 for p in written)
+
+
+def test_every_message_survives_cdr_serialization(layout):
+    cfg = _config("stereo", "sonar", "lidar", "camera")
+    suite = SensorSuite(layout.map, layout.seabed, cfg, np.random.default_rng(7))
+    store = typestore()
+    hole = layout.map.points_of(PointKind.HOLE)[0]
+    sewer = next(r for r in layout.map.pipe_runs if r.id.startswith("sewer"))
+    inside = sewer.p0_world + 2.0 * sewer.direction_world - [0.0, 0.0, 0.1]
+    poses = [
+        _pose(1.0, 0.0, -18.0),
+        _pose(hole.p_world[0], hole.p_world[1] - 1.5, hole.p_world[2], np.pi / 2),
+        _pose(*inside),
+    ]
+    seen = set()
+    for k, pose in enumerate(poses):
+        for topic, msgtype, message in suite.render(pose, k * 10**10):
+            data = store.serialize_cdr(message, msgtype)
+            back = store.deserialize_cdr(data, msgtype)
+            if msgtype == "std_msgs/msg/String":
+                assert json.loads(back.data) == json.loads(message.data)
+            else:
+                assert back.header.stamp.sec == k * 10
+                assert back.header.frame_id == message.header.frame_id
+            if msgtype == "sensor_msgs/msg/PointCloud2":
+                np.testing.assert_array_equal(
+                    pointcloud2_to_array(back), pointcloud2_to_array(message)
+                )
+            elif msgtype == "sensor_msgs/msg/Image":
+                np.testing.assert_array_equal(image_to_array(back), image_to_array(message))
+            elif msgtype == "marine_acoustic_msgs/msg/ProjectedSonarImage":
+                np.testing.assert_array_equal(
+                    sonar_image_to_fan(back).intensity, sonar_image_to_fan(message).intensity
+                )
+            seen.add(topic)
+    assert seen == {topic for topic, _ in suite.connections()}

@@ -1,0 +1,212 @@
+"""Stereo / point-cloud frontend: cloud I/O, noise model, geometric segmentation and the IEA on
+synthetic scenes seen by a downward camera (seeded), and the ``detect stereo`` command."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import open3d as o3d
+import pytest
+from typer.testing import CliRunner
+
+from frontends.config import StereoConfig
+from frontends.iea import _bends, extract, register_valve, skeleton_chains, thin
+from frontends.observations import PipeObservation, PointKind, PointObservation
+from frontends.pointcloud_io import cloud_from_pointcloud2, make_cloud, read_cloud
+from frontends.segmentation import PIPE, VALVE, range_sigma, segment_geometric
+from frontends.stereo import StereoFrontend, stereo_covariance
+from frontends.valve_models import load_valve_model
+from slam.mission import array_to_pointcloud2
+
+CFG = StereoConfig()
+
+
+def _downward_scene(rng, pipe=True, valve: str | None = None, rocks: int = 12, radius=0.06):
+    """A depth map seen from 1.5 m: a rough seabed with half-buried rock domes and, optionally,
+    a pipe lying on it along a diagonal (and a valve model on the pipe). Returns the cloud
+    (optical frame, range noise of the rig) and the true pipe axis (point, direction)."""
+    f = CFG.focal_px
+    u, v = np.meshgrid(np.arange(0, 960, 4), np.arange(0, 720, 4))
+    rays = np.stack([(u.ravel() - 480) / f, (v.ravel() - 360) / f, np.ones(u.size)], 1)
+    depth = 1.6 + 0.02 * np.sin(rays[:, 0] * 9.0)
+    xy_ground = rays[:, :2] * depth[:, None]
+    for _ in range(rocks):
+        centre = rng.uniform([-0.9, -0.7], [0.9, 0.7])
+        r = rng.uniform(0.08, 0.2)
+        d2 = ((xy_ground - centre) ** 2).sum(1)
+        dome = np.sqrt(np.clip(r**2 - d2, 0.0, None))
+        depth = np.minimum(depth, np.where(d2 < r**2, 1.6 + 0.3 * r - dome, np.inf))
+    axis_point = np.array([0.0, 0.0, 1.6 - radius])
+    direction = np.array([0.8, 0.6, 0.0])
+    if pipe:
+        # Ray-cylinder intersection (nearest hit) for every ray.
+        o, d, a = np.zeros(3), rays, direction
+        d_perp = d - np.outer(d @ a, a)
+        o_perp = (o - axis_point) - ((o - axis_point) @ a) * a
+        qa = (d_perp**2).sum(1)
+        qb = 2.0 * d_perp @ o_perp
+        qc = o_perp @ o_perp - radius**2
+        disc = qb**2 - 4 * qa * qc
+        t = np.where(disc > 0, (-qb - np.sqrt(np.maximum(disc, 0))) / (2 * qa), np.inf)
+        depth = np.minimum(depth, t)  # t along rays with unit z is the depth
+    xyz = rays * depth[:, None]
+    if valve is not None:
+        up = np.array([0.0, 0.0, -1.0])
+        side = np.cross(up, direction)
+        rotation = np.column_stack([direction, side, up])
+        model = load_valve_model(valve) * 2 * radius
+        xyz = np.concatenate([xyz, model @ rotation.T + axis_point])
+    xyz[:, 2] += rng.normal(size=len(xyz)) * range_sigma(xyz[:, 2], CFG)
+    return make_cloud(xyz, None), (axis_point, direction)
+
+
+def test_pcd_colours_roundtrip(tmp_path):
+    xyz = np.random.default_rng(0).uniform(-1, 1, (50, 3))
+    rgb = np.random.default_rng(1).integers(0, 256, (50, 3)) / 255.0
+    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(xyz))
+    cloud.colors = o3d.utility.Vector3dVector(rgb)
+    for suffix in (".pcd", ".ply"):
+        path = tmp_path / f"c{suffix}"
+        o3d.io.write_point_cloud(str(path), cloud)
+        read = read_cloud(path)
+        assert np.allclose(read.xyz, xyz, atol=1e-5)
+        assert np.allclose(read.rgb, rgb, atol=1.0 / 255.0)
+
+
+def test_npy_and_pointcloud2_inputs(tmp_path):
+    rng = np.random.default_rng(2)
+    xyz = rng.uniform(-1, 1, (40, 3)).astype(np.float32)
+    rgb8 = rng.integers(0, 256, (40, 3))
+    np.save(tmp_path / "a.npy", np.c_[xyz, rgb8])
+    cloud = read_cloud(tmp_path / "a.npy")
+    assert np.allclose(cloud.rgb, rgb8 / 255.0)
+    # PointCloud2 with PCL's packed float32 rgb, as the simulator and the real rig publish.
+    packed = (rgb8[:, 0] << 16 | rgb8[:, 1] << 8 | rgb8[:, 2]).astype(np.uint32).view(np.float32)
+    array = np.zeros(40, dtype=[("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("rgb", "<f4")])
+    array["x"], array["y"], array["z"], array["rgb"] = *xyz.T, packed
+    msg = array_to_pointcloud2(array, 123, "stereo")
+    cloud = cloud_from_pointcloud2(msg)
+    assert cloud.stamp_ns == 123 and cloud.frame_id == "stereo"
+    assert np.allclose(cloud.xyz, xyz) and np.allclose(cloud.rgb, rgb8 / 255.0)
+    with pytest.raises(ValueError, match="unknown point cloud format"):
+        read_cloud(_touch(tmp_path / "b.xyz"))
+    with pytest.raises(FileNotFoundError):
+        read_cloud(tmp_path / "missing.pcd")
+
+
+def _touch(path):
+    path.write_text("1 2 3\n")
+    return path
+
+
+def test_stereo_covariance_follows_the_rig():
+    z = 1.5
+    cov = stereo_covariance(np.array([0.0, 0.0, z]), CFG)
+    assert np.sqrt(cov[2, 2]) == pytest.approx(z**2 * CFG.disparity_noise_px
+                                               / (CFG.focal_px * CFG.baseline_m))
+    assert np.sqrt(cov[0, 0]) == pytest.approx(z * CFG.pixel_noise_px / CFG.focal_px)
+    # Off-axis the range error runs along the viewing ray.
+    p = np.array([0.6, 0.0, z])
+    w, v = np.linalg.eigh(stereo_covariance(p, CFG))
+    assert abs(v[:, -1] @ p / np.linalg.norm(p)) > 0.99
+
+
+def test_pipe_found_without_colour_and_rocks_rejected():
+    rng = np.random.default_rng(3)
+    cloud, (axis_point, direction) = _downward_scene(rng)
+    seg = segment_geometric(cloud, CFG)
+    assert len(seg.cylinders) == 1
+    cyl = seg.cylinders[0]
+    assert np.degrees(np.arccos(abs(cyl.direction @ direction))) < 3.0
+    assert cyl.radius == pytest.approx(0.06, rel=0.2)
+    rocks_only, _ = _downward_scene(np.random.default_rng(4), pipe=False, rocks=25)
+    assert segment_geometric(rocks_only, CFG).cylinders == []
+    assert StereoFrontend().process(rocks_only) == []
+
+
+def test_frontend_pipe_observation():
+    cloud, (axis_point, direction) = _downward_scene(np.random.default_rng(5))
+    observations = StereoFrontend().process(cloud)
+    pipes = [o for o in observations if isinstance(o, PipeObservation)]
+    assert len(pipes) == 1
+    axis = pipes[0].axis_sensor
+    run_dir = (axis[-1] - axis[0]) / np.linalg.norm(axis[-1] - axis[0])
+    assert np.degrees(np.arccos(abs(run_dir @ direction))) < 4.0
+    # Axis samples lie on the true axis (within a couple of centimetres).
+    rel = axis - axis_point
+    off_axis = np.linalg.norm(rel - np.outer(rel @ direction, direction), axis=1)
+    assert np.median(off_axis) < 0.02
+    assert pipes[0].diameter_m == pytest.approx(0.12, rel=0.25)
+    assert pipes[0].length_m > 1.2  # the diagonal across the view
+
+
+@pytest.mark.parametrize("valve_type", ["2way", "3way"])
+def test_valve_registration_recovers_type_and_axis(valve_type):
+    rng = np.random.default_rng(6)
+    axis = np.array([np.cos(0.7), np.sin(0.7), 0.0])
+    up = np.array([0.0, 0.0, -1.0])
+    rotation = np.column_stack([axis, np.cross(up, axis), up])
+    points = load_valve_model(valve_type)[::2] * 0.1 @ rotation.T + [0.1, 0.2, 1.4]
+    points += rng.normal(scale=0.002, size=points.shape)
+    found, transform, fitness, _ = register_valve(points, up, 0.1, CFG)
+    assert found == valve_type
+    assert fitness >= CFG.valve_min_fitness
+    assert abs(transform[:3, 0] @ axis) > np.cos(np.radians(10))
+
+
+def test_valve_on_pipe_segmented_and_extracted():
+    cloud, (axis_point, direction) = _downward_scene(np.random.default_rng(7), valve="2way",
+                                                     rocks=6)
+    seg = segment_geometric(cloud, CFG)
+    assert (seg.labels == VALVE).sum() > CFG.min_valve_points
+    valves = [o for o in StereoFrontend().process(cloud)
+              if isinstance(o, PointObservation) and o.kind == PointKind.VALVE]
+    assert len(valves) == 1
+    assert np.linalg.norm(valves[0].p_sensor[:2] - axis_point[:2]) < 0.05
+    assert abs(np.asarray(valves[0].attributes["axis"]) @ direction) > np.cos(np.radians(15))
+
+
+def test_skeleton_elbow_and_junction():
+    image = np.zeros((60, 60), bool)
+    image[5:45, 10:16] = True  # a vertical bar ...
+    image[39:45, 10:55] = True  # ... turning right: an L
+    chains, junctions = skeleton_chains(thin(image), 8)
+    assert len(chains) == 1 and len(junctions) == 0
+    chain3d = np.c_[chains[0].astype(float), np.zeros(len(chains[0]))]
+    bends = _bends(chain3d, 10, 60.0)
+    assert len(bends) == 1
+    assert np.abs(chains[0][bends[0]] - [42, 13]).max() <= 4
+    image[20:26, 16:50] = True  # a branch: a T junction on the bar
+    _, junctions = skeleton_chains(thin(image), 8)
+    assert len(junctions) >= 1
+    assert np.abs(junctions.mean(0) - [23, 13]).max() <= 4
+
+
+def test_iea_on_labels_counts_instances():
+    rng = np.random.default_rng(8)
+    t = rng.uniform(0, 1, 3000)
+    angle = rng.uniform(-1.2, 1.2, 3000)
+    pipe_a = np.c_[t, 0.03 * np.sin(angle), 1.5 - 0.03 * np.cos(angle)]
+    pipe_b = pipe_a + [0.0, 0.5, 0.0]  # a second, separate pipe
+    xyz = np.concatenate([pipe_a, pipe_b])
+    labels = np.full(len(xyz), PIPE, np.uint8)
+    extraction = extract(xyz, labels, CFG)
+    assert len(extraction.runs) == 2
+    assert sorted(round(r.length_m, 1) for r in extraction.runs) == [1.0, 1.0]
+    assert len(np.unique(extraction.instances)) == 2
+
+
+def test_detect_stereo_cli(tmp_path):
+    from slam.cli import app
+
+    cloud, _ = _downward_scene(np.random.default_rng(9))
+    path = tmp_path / "frame.npy"
+    np.save(path, cloud.xyz)
+    result = CliRunner().invoke(app, ["detect", "stereo", str(path), "--json",
+                                      "--plot", str(tmp_path / "frame.png")])
+    assert result.exit_code == 0, result.output
+    summary = json.loads(result.output)
+    kinds = [o["kind"] for o in summary["observations"]]
+    assert kinds.count("pipe") == 1
+    assert (tmp_path / "frame.png").stat().st_size > 1000
