@@ -11,8 +11,9 @@ Metrics (targets of issue SO in brackets):
 - ``lateral_err_m``: median horizontal distance from the detected axis to that run at 3 m
   ground range (traces that reach 2.5-3.5 m) [<= 0.10];
 - ``fp_rate``: share of pipe-free pings with any detection [<= 0.02];
-- ``hz_learned``, ``hz_classical``: frames per second of the whole frontend on a 512 x 512 fan,
-  one thread (median of the timed frames) [>= 10, >= 50].
+- ``hz_learned``, ``hz_classical``: frames per CPU second of the whole frontend on a 512 x 512
+  fan, one thread (median of the timed frames; what one dedicated core does) [>= 10, >= 50];
+  the table also shows wall-clock rates, which on a shared machine include waiting.
 The JSON keys report the learned detector for the mask metrics and the geometry of the
 detector named by ``--detector`` (default: learned when its weights exist, else classical);
 the table shows both detectors.
@@ -122,22 +123,30 @@ def evaluate(frontend: SonarFrontend, samples: list[SonarSample]) -> dict:
     }
 
 
-def frame_rate(frontend: SonarFrontend, samples: list[SonarSample], frames: int) -> float:
-    """Median frames per second on fans resampled to 512 range bins x 512 beams."""
+def frame_rate(
+    frontend: SonarFrontend, samples: list[SonarSample], frames: int
+) -> tuple[float, float]:
+    """Frames per second on fans resampled to 512 range bins x 512 beams, one thread:
+    ``(per CPU second of this process, per wall-clock second)``, medians over the frames after
+    the first. CPU time is what one dedicated core would take; wall time also counts the
+    waits of a shared machine."""
     import torch
 
     torch.set_num_threads(1)
-    times = []
+    cv2.setNumThreads(1)
+    cpu_times, wall_times = [], []
     for k in range(frames):
         sample = samples[k % len(samples)]
         intensity = cv2.resize(sample.intensity, (512, 512), interpolation=cv2.INTER_LINEAR)
         ranges = np.linspace(sample.ranges_m[0], sample.ranges_m[-1], 512)
         fan = SonarFan(intensity.astype(np.float32), ranges, sample.azimuths_rad,
                        sample.elevation_aperture_rad)
-        start = time.perf_counter()
+        start_cpu, start_wall = time.process_time(), time.perf_counter()
         frontend.detect(fan, 0, 255.0, sample.altitude_m, sample.roll_rad, sample.pitch_rad)
-        times.append(time.perf_counter() - start)
-    return float(1.0 / np.median(times[1:] if len(times) > 1 else times))
+        cpu_times.append(time.process_time() - start_cpu)
+        wall_times.append(time.perf_counter() - start_wall)
+    cpu, wall = (np.median(t[1:] if len(t) > 1 else t) for t in (cpu_times, wall_times))
+    return float(1.0 / cpu), float(1.0 / wall)
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -161,7 +170,9 @@ def main(argv: list[str] | None = None) -> None:
     for name in detectors:
         frontend = SonarFrontend(SonarConfig(detector=name), base_T_sonar)
         results[name] = evaluate(frontend, samples)
-        results[name]["hz"] = frame_rate(frontend, samples, 12 if args.quick else 30)
+        results[name]["hz"], results[name]["hz_wall"] = frame_rate(
+            frontend, samples, 12 if args.quick else 30
+        )
     primary = args.detector or ("learned" if "learned" in results else "classical")
     masks = results.get("learned", {})
     summary = {
@@ -181,7 +192,8 @@ def main(argv: list[str] | None = None) -> None:
         print(json.dumps(summary, indent=2))
         return
     keys = ["dice", "iou", "dir_err_deg", "dir_err_deg_p90", "lateral_err_m",
-            "lateral_err_m_p90", "lateral_count", "fp_rate", "detections", "unmatched", "hz"]
+            "lateral_err_m_p90", "lateral_count", "fp_rate", "detections", "unmatched", "hz",
+            "hz_wall"]
     print(f"held-out: {pipe_count} pipe pings, {free_count} pipe-free pings")
     print(f"{'metric':<20}" + "".join(f"{name:>12}" for name in results))
     for key in keys:

@@ -13,3 +13,4 @@ sim:
     heading_deviation_rad: [0.0, 0.0]
     heading_noise_rad: 0.0005
     heading_sigma_rad: 0.0035     # 0.2 deg
+    heading_disturbance_rad: 0.0

@@ -33,8 +33,8 @@ class StereoConfig(BaseModel):
     )
     max_range_m: float = Field(4.0, gt=0.0, description="points farther than this are dropped, m")
     # Geometric segmentation.
-    seg_voxel_m: float = Field(0.01, gt=0.0, description="voxel of the cylinder search, m")
-    normal_knn: int = Field(16, ge=5, description="neighbours of the PCA normals")
+    seg_voxel_m: float = Field(0.012, gt=0.0, description="voxel of the cylinder search, m")
+    normal_knn: int = Field(12, ge=5, description="neighbours of the PCA normals")
     pipe_radius_range_m: tuple[float, float] = Field(
         (0.02, 0.125),
         description="radii of pipes to look for, m (4 to 25 cm outer diameter: pool PVC to the "
@@ -82,10 +82,10 @@ class StereoConfig(BaseModel):
         description="clean-cylinder test: median angle between normals and the radial direction",
     )
     pair_hypotheses: int = Field(
-        200, ge=0, description="point + normal pair samples of cylinder hypotheses per frame"
+        300, ge=0, description="point + normal pair samples of cylinder hypotheses per frame"
     )
     refine_hypotheses: int = Field(
-        12, ge=1, description="best-supported pair hypotheses refined and tested per frame"
+        8, ge=1, description="best-supported pair hypotheses refined and tested per frame"
     )
     max_side_height: float = Field(
         0.0,
@@ -97,6 +97,11 @@ class StereoConfig(BaseModel):
     valve_reach_radii: float = Field(
         4.0, gt=1.0,
         description="valve candidates lie within this many pipe radii of an accepted pipe axis",
+    )
+    valve_min_height_radii: float = Field(
+        1.8, gt=1.0,
+        description="a valve reaches this many pipe radii above the axis (stem and handle; "
+        "elbow and tee sockets reach 1.24)",
     )
     max_valve_extent_m: float = Field(
         0.6, gt=0.0, description="largest extent of one valve cluster, m"
@@ -194,15 +199,15 @@ class SonarConfig(BaseModel):
         0.2, ge=0.0, lt=1.0, description="returns must exceed this fraction of full scale"
     )
     threshold_sigmas: float = Field(
-        3.5,
+        4.0,
         gt=0.0,
         description="returns must also exceed their range's median by this many robust "
         "standard deviations (1.4826 MAD, after the despeckle filter)",
     )
     max_candidates: int = Field(
-        3000, ge=100, description="at most this many of the brightest returns enter the filters"
+        2000, ge=100, description="at most this many returns (an even subsample) enter the filters"
     )
-    sor_neighbours: int = Field(8, ge=1, description="statistical outlier removal: neighbours k")
+    sor_neighbours: int = Field(6, ge=1, description="statistical outlier removal: neighbours k")
     sor_std_ratio: float = Field(
         2.0, gt=0.0, description="statistical outlier removal: mean + ratio * std of k-NN distance"
     )
@@ -210,7 +215,7 @@ class SonarConfig(BaseModel):
     ror_min_neighbours: int = Field(
         5, ge=1, description="radius outlier removal: neighbours needed within the radius"
     )
-    ransac_iterations: int = Field(256, ge=1, description="RANSAC line hypotheses per segment")
+    ransac_iterations: int = Field(96, ge=1, description="RANSAC line hypotheses per segment")
     min_support_gemini: int = Field(
         600, ge=1,
         description="RANSAC minimum inliers at Gemini 720is resolution (512 beams x 6032 bins, "
@@ -232,9 +237,10 @@ class SonarConfig(BaseModel):
     max_segments: int = Field(2, ge=1, description="pipe segments per image (2: one branch)")
     sample_spacing_m: float = Field(0.25, gt=0.0, description="axis sample spacing, m")
     end_margin_m: float = Field(
-        0.5, gt=0.0,
-        description="a segment end is a real end when the line runs on inside the seabed band "
-        "for this far without support, m",
+        0.5,
+        gt=0.0,
+        description="a segment end is a real end when the axis continued this far would still "
+        "be imaged (seabed band, beams, vertical aperture), m",
     )
     random_seed: int = Field(0, description="seed of the RANSAC sampling")
     # Learned detector (seed 001).
@@ -258,7 +264,7 @@ class SonarConfig(BaseModel):
     )
     mask_threshold: float = Field(0.5, gt=0.0, lt=1.0, description="U-Net pipe probability cut")
     min_mask_pixels: int = Field(
-        150, ge=1, description="smallest pipe component kept, pixels at network_size"
+        40, ge=1, description="smallest pipe component kept, pixels at network_size"
     )
 
 

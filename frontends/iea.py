@@ -23,6 +23,7 @@ Steps (defaults from the authors' public code, see ``StereoConfig``):
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
@@ -43,6 +44,7 @@ from frontends.segmentation import (
     downsample,
     shell_tolerance,
 )
+from frontends.skeleton import bends, flatten, prune, skeleton_chains, thin
 from frontends.valve_models import VALVE_TYPES, load_valve_model
 
 REFERENCE_DIAMETER_M = 0.06  # pipe diameter the seed's 0.015 m ICP threshold was set for
@@ -96,6 +98,14 @@ class Extraction:
     pipe_ends: list[np.ndarray]
     instances: np.ndarray  # (N,) instance id per point, -1 none; pipes and valves
     instance_class: dict[int, int]  # instance id -> PIPE | VALVE
+
+    def point_labels(self) -> np.ndarray:
+        """Per-point class after the IEA (0 background, PIPE, VALVE): the segmentation's
+        labels with too-small clusters dropped and valve bodies taken from the pipes."""
+        classes = np.zeros(max(self.instance_class, default=-1) + 2, np.uint8)
+        for k, cls in self.instance_class.items():
+            classes[k] = cls
+        return classes[self.instances]  # instance -1 reads the trailing 0
 
 
 # ------------------------------------------------------------------------------ instances
@@ -153,27 +163,30 @@ def register_valve(
     # A model frame with z along `up` and x along a reference direction square to it.
     base = np.column_stack([x0, _cross(up, x0), up])
     starts = []
+    angles = 2.0 * np.pi * np.arange(cfg.valve_yaw_steps) / cfg.valve_yaw_steps
+    rotations = np.stack([_rotation_about(up, a) @ base for a in angles])  # (S, 3, 3)
     for valve_type in VALVE_TYPES:
-        model = load_valve_model(valve_type)[::4] * diameter  # a quarter scores the starts
-        for step in range(cfg.valve_yaw_steps):
-            rotation = _rotation_about(up, 2.0 * np.pi * step / cfg.valve_yaw_steps) @ base
-            moved = model @ rotation.T
-            translation = centroid - moved.mean(0)
-            dist, _ = tree.query(moved + translation, distance_upper_bound=threshold)
+        model = load_valve_model(valve_type)[::8] * diameter  # an eighth scores the starts
+        moved = np.einsum("sij,nj->sni", rotations, model)
+        translations = centroid - moved.mean(1)
+        dist, _ = tree.query((moved + translations[:, None]).reshape(-1, 3),
+                             distance_upper_bound=threshold)
+        scores = np.isfinite(dist).reshape(len(angles), -1).mean(1)
+        for rotation, translation, score in zip(rotations, translations, scores, strict=True):
             transform = np.eye(4)
             transform[:3, :3], transform[:3, 3] = rotation, translation
-            starts.append((float(np.isfinite(dist).mean()), valve_type, transform))
+            starts.append((float(score), valve_type, transform))
     starts.sort(key=lambda s: -s[0])
     target = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
     best = ("2way", np.eye(4), 0.0, np.inf)
     for _, valve_type, transform in starts[:2]:
-        source = o3d.geometry.PointCloud(
-            o3d.utility.Vector3dVector(load_valve_model(valve_type) * diameter)
+        source = o3d.geometry.PointCloud(  # half the model: the same fit at half the cost
+            o3d.utility.Vector3dVector(load_valve_model(valve_type)[::2] * diameter)
         )
         result = o3d.pipelines.registration.registration_icp(
             source, target, threshold, transform,
             o3d.pipelines.registration.TransformationEstimationPointToPoint(),
-            o3d.pipelines.registration.ICPConvergenceCriteria(max_iteration=20),
+            o3d.pipelines.registration.ICPConvergenceCriteria(max_iteration=15),
         )
         # Two-sided fitness: the model must explain the instance as well as the instance the
         # model, or any blob larger than a valve (a rock by a pipe) would score high.
@@ -186,154 +199,7 @@ def register_valve(
     return best
 
 
-# ------------------------------------------------------------------------------ skeletons
-
-
-def thin(image: np.ndarray) -> np.ndarray:
-    """Zhang-Suen thinning of a boolean image to a one-pixel-wide skeleton."""
-    skeleton = np.pad(image.astype(bool), 1)
-    while True:
-        changed = False
-        for first in (True, False):
-            p = skeleton
-            # Neighbours P2..P9 clockwise from north.
-            n = [np.roll(np.roll(p, dy, 0), dx, 1) for dy, dx in
-                 ((1, 0), (1, -1), (0, -1), (-1, -1), (-1, 0), (-1, 1), (0, 1), (1, 1))]
-            count = sum(x.astype(int) for x in n)
-            transitions = sum((~n[i] & n[(i + 1) % 8]).astype(int) for i in range(8))
-            if first:
-                c1, c2 = n[0] & n[2] & n[4], n[2] & n[4] & n[6]
-            else:
-                c1, c2 = n[0] & n[2] & n[6], n[0] & n[4] & n[6]
-            remove = p & (count >= 2) & (count <= 6) & (transitions == 1) & ~c1 & ~c2
-            if remove.any():
-                skeleton = p & ~remove
-                changed = True
-        if not changed:
-            return skeleton[1:-1, 1:-1]
-
-
-def prune(skeleton: np.ndarray, length: int) -> np.ndarray:
-    """Remove spurs up to ``length`` pixels (thinning a noisy region sprouts them): strip end
-    pixels ``length`` times, then regrow the surviving ends along the original skeleton."""
-    kernel = np.ones((3, 3), int)
-
-    def ends(image: np.ndarray) -> np.ndarray:
-        count = ndimage.convolve(image.astype(int), kernel, mode="constant") - 1
-        return image & (count <= 1)
-
-    stripped = skeleton.copy()
-    for _ in range(length):
-        stripped &= ~ends(stripped)
-    grown = ends(stripped)
-    for _ in range(length):
-        grown = ndimage.binary_dilation(grown, kernel.astype(bool)) & skeleton
-    return stripped | grown
-
-
-_NEIGHBOURS = [(dy, dx) for dy in (-1, 0, 1) for dx in (-1, 0, 1) if (dy, dx) != (0, 0)]
-
-
-def skeleton_chains(skeleton: np.ndarray, min_len: int) -> tuple[list[np.ndarray], np.ndarray]:
-    """Chains of pixels (each (K, 2) row, col, ordered) between end and junction pixels, and
-    the junction pixels (J, 2) (>= 3 skeleton neighbours: connections between pipes)."""
-    # A junction has three or more separate branches around it: count the 0 -> 1 transitions
-    # around its 8-neighbour ring (a staircase pixel with 3 touching neighbours has one).
-    padded = np.pad(skeleton, 1)
-    ring = [padded[1 + dy:padded.shape[0] - 1 + dy, 1 + dx:padded.shape[1] - 1 + dx]
-            for dy, dx in ((-1, 0), (-1, 1), (0, 1), (1, 1), (1, 0), (1, -1), (0, -1), (-1, -1))]
-    transitions = sum((~ring[i] & ring[(i + 1) % 8]).astype(int) for i in range(8))
-    junction = skeleton & (transitions >= 3)
-    plain = skeleton & ~junction
-    visited = np.zeros_like(skeleton)
-    chains = []
-    height, width = skeleton.shape
-
-    def plain_neighbours(r: int, c: int) -> list[tuple[int, int]]:
-        return [(r + dy, c + dx) for dy, dx in _NEIGHBOURS
-                if 0 <= r + dy < height and 0 <= c + dx < width and plain[r + dy, c + dx]]
-
-    # Start from chain ends (<= 1 plain neighbour), then from whatever is left (loops).
-    starts = [tuple(p) for p in np.argwhere(plain) if len(plain_neighbours(*p)) <= 1]
-    starts += [tuple(p) for p in np.argwhere(plain)]
-    for start in starts:
-        if visited[start]:
-            continue
-        chain = [start]
-        visited[start] = True
-        while True:
-            nxt = [q for q in plain_neighbours(*chain[-1]) if not visited[q]]
-            if not nxt:
-                break
-            # Prefer 4-connected steps so a diagonal shortcut does not skip a pixel.
-            nxt.sort(key=lambda q: abs(q[0] - chain[-1][0]) + abs(q[1] - chain[-1][1]))
-            chain.append(nxt[0])
-            visited[nxt[0]] = True
-        if len(chain) >= min_len:
-            chains.append(np.array(chain))
-    return chains, np.argwhere(junction)
-
-
-@dataclass
-class _Flat:
-    """A pipe instance voxelised and flattened into its principal plane."""
-
-    cell_rc: np.ndarray  # (n, 2) pixel of every instance point
-    image: np.ndarray  # occupancy after closing and opening
-    mean_xyz: np.ndarray  # (H, W, 3) mean 3-D point of the points under and around each pixel
-
-    def pixel_points(self, rc: np.ndarray) -> np.ndarray:
-        """Mean 3-D points of the pixels ``rc`` (K, 2)."""
-        return self.mean_xyz[rc[:, 0], rc[:, 1]]
-
-
-def flatten(xyz: np.ndarray, cfg: StereoConfig, reach: int = 1) -> _Flat:
-    """Voxelise an instance, flatten it into its principal plane, close and open the occupancy,
-    and keep for every pixel the mean of the points within ``reach`` pixels (a pixel with none,
-    filled by the closing, takes its nearest pixel's)."""
-    origin = xyz.mean(0)
-    axes = np.linalg.svd(xyz - origin, full_matrices=False)[2][:2]
-    plane = (xyz - origin) @ axes.T
-    pad = cfg.closing_size
-    lo = plane.min(0) - pad * cfg.skeleton_voxel_m
-    rc = np.floor((plane - lo) / cfg.skeleton_voxel_m).astype(int)
-    shape = tuple(int(s) for s in rc.max(0) + pad + 1)
-    cell = rc[:, 0] * shape[1] + rc[:, 1]
-    size = shape[0] * shape[1]
-    count = np.bincount(cell, minlength=size).reshape(shape).astype(float)
-    image = ndimage.binary_closing(count > 0, np.ones((cfg.closing_size,) * 2, bool))
-    image = ndimage.binary_opening(image, np.ones((cfg.opening_size,) * 2, bool))
-    window = np.ones((2 * reach + 1,) * 2)
-    sums = np.stack([ndimage.convolve(np.bincount(cell, xyz[:, k], minlength=size)
-                                      .reshape(shape), window, mode="constant")
-                     for k in range(3)], axis=-1)
-    count = ndimage.convolve(count, window, mode="constant")
-    rows, cols = ndimage.distance_transform_edt(count == 0, return_distances=False,
-                                                return_indices=True)
-    mean_xyz = sums[rows, cols] / count[rows, cols][..., None]
-    return _Flat(rc, image, mean_xyz)
-
-
-def _bends(chain3d: np.ndarray, lookahead: int, angle_deg: float) -> list[int]:
-    """Chain indices of bends sharper than ``angle_deg`` over ``lookahead`` points each side
-    (one index, the sharpest, per bend)."""
-    n = len(chain3d)
-    if n < 2 * lookahead + 1:
-        return []
-    i = np.arange(lookahead, n - lookahead)
-    before = chain3d[i] - chain3d[i - lookahead]
-    after = chain3d[i + lookahead] - chain3d[i]
-    cos = np.einsum("ij,ij->i", before, after) / np.maximum(
-        np.linalg.norm(before, axis=1) * np.linalg.norm(after, axis=1), 1e-12
-    )
-    angle = np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
-    sharp = angle > angle_deg
-    bends = []
-    labels, count = ndimage.label(sharp)
-    for k in range(1, count + 1):
-        members = np.flatnonzero(labels == k)
-        bends.append(int(i[members[np.argmax(angle[members])]]))
-    return bends
+# ------------------------------------------------------------------------------ pipe runs
 
 
 def _axis_of(points: np.ndarray, direction: np.ndarray, cfg: StereoConfig,
@@ -375,11 +241,13 @@ def pipe_runs(xyz: np.ndarray, members: np.ndarray, instance: int, cfg: StereoCo
     for chain in chains:
         chain3d = flat.pixel_points(chain)
         # A bend with a leg shorter than the pipe is wide is the chain curling at its end.
-        bends = [b for b in _bends(chain3d, cfg.elbow_lookahead, cfg.elbow_angle_deg)
+        # The skeleton rounds an elbow over about a pipe width: look at least that far.
+        lookahead = max(cfg.elbow_lookahead, int(np.ceil(width_px)))
+        sharp = [b for b in bends(chain3d, lookahead, cfg.elbow_angle_deg)
                  if min_leg <= b < len(chain) - min_leg]
-        cuts = [0, *bends, len(chain) - 1]
+        cuts = [0, *sharp, len(chain) - 1]
         elbows += [chain3d[c] for c in cuts[1:-1]]
-        for a, b in zip(cuts[:-1], cuts[1:], strict=True):
+        for a, b in itertools.pairwise(cuts):
             if b - a + 1 < cfg.min_chain_voxels:
                 continue
             direction = chain3d[b] - chain3d[a]
@@ -493,11 +361,33 @@ def refine_valve(valve: Valve3D, runs: list[PipeRun3D], cfg: StereoConfig) -> No
         valve.axis = axis if axis @ valve.axis >= 0 else -axis
 
 
+def _cut_at_valves(runs: list[PipeRun3D], valves: list[Valve3D]) -> list[PipeRun3D]:
+    """A run through a valve is two pipes joined by it: cut it over the valve body (one pipe
+    diameter either side of the centre)."""
+    for valve in valves:
+        cut = []
+        for run in runs:
+            t = (valve.centre - run.p0) @ run.direction
+            off = np.linalg.norm(run.p0 + t * run.direction - valve.centre)
+            half = run.diameter_m
+            if off > run.diameter_m or not (half < t < run.length_m - half):
+                cut.append(run)
+                continue
+            for a, b in ((0.0, t - half), (t + half, run.length_m)):
+                if b - a > half:
+                    cut.append(PipeRun3D(run.p0 + a * run.direction, run.p0 + b * run.direction,
+                                         run.diameter_m, run.instance))
+        runs = cut
+    return runs
+
+
 def _classify_ends(runs, valves, elbows, tees, xyz, cfg) -> list[np.ndarray]:
     """Label each run end (elbow, tee, valve, a real end, or cut by the view) in place;
     returns the real pipe ends."""
+    pipe_ends: list[np.ndarray] = []
+    if not runs:
+        return pipe_ends
     tree = cKDTree(xyz)
-    pipe_ends = []
     for run in runs:
         for k, (end, outward) in enumerate(((run.p0, -run.direction), (run.p1, run.direction))):
             near = max(cfg.union_distance_m, run.diameter_m)
@@ -550,34 +440,49 @@ def extract(
             merged[id(cyl)] = k
     keep = [k for k in range(len(pipes)) if len(pipes[k])]
     pipes, fitted = [pipes[k] for k in keep], [fitted[k] for k in keep]
-    valve_sets = _merge_close(
-        xyz, region_grow(xyz, np.flatnonzero(labels == VALVE), cfg, cfg.min_valve_points),
-        2.0 * cfg.steal_radius_m,
-    )
     for k, members in enumerate(pipes):
         instances[members] = k
     instance_class = {k: PIPE for k in range(len(pipes))}
     pipe_tree = [cKDTree(xyz[m]) for m in pipes]
-    valves = []
-    for members in valve_sets:
-        centre = xyz[members].mean(0)
-        stolen = np.flatnonzero((instances >= 0) & (np.linalg.norm(xyz - centre, axis=1)
-                                                    < cfg.steal_radius_m))
-        points = np.union1d(members, stolen)
-        diameter = cfg.default_pipe_diameter_m
+
+    def diameter_at(centre: np.ndarray) -> float:
         near = [k for k, tree in enumerate(pipe_tree)
                 if tree.query(centre, distance_upper_bound=cfg.valve_pipe_search_m)[0] < np.inf]
-        if near:
-            diameter = _instance_diameter(xyz[pipes[near[0]]], cfg, fitted[near[0]])
+        if not near:
+            return cfg.default_pipe_diameter_m
+        return _instance_diameter(xyz[pipes[near[0]]], cfg, fitted[near[0]])
+
+    clusters = region_grow(xyz, np.flatnonzero(labels == VALVE), cfg, cfg.min_valve_points)
+    largest = max((diameter_at(xyz[m].mean(0)) for m in clusters), default=0.0)
+    # A valve's body and handle can come apart in the segmentation; two valves are never
+    # closer than a valve's length (1.5 pipe diameters from the centre either way).
+    valves = []
+    for members in _merge_close(xyz, clusters, 1.5 * largest):
+        centre = xyz[members].mean(0)
+        diameter = diameter_at(centre)
+        # The seed's 0.1 m steal radius fits its 6 cm pipes; a valve body reaches one pipe
+        # diameter either side of its centre.
+        steal = max(cfg.steal_radius_m, diameter)
+        stolen = np.flatnonzero((instances >= 0) & (np.linalg.norm(xyz - centre, axis=1) < steal))
+        points = np.union1d(members, stolen)
         up = -centre / np.linalg.norm(centre)  # towards the downward-looking sensor
         valve_type, transform, fitness, rmse = register_valve(xyz[points], up, diameter, cfg)
         if fitness < cfg.valve_min_fitness:
             continue  # dropped: its stolen points stay with their pipes
+        # The registered model says where the valve is: the points on it join (its body's
+        # flanks often fall outside the steal radius or sit under the pipe label).
+        model = load_valve_model(valve_type) * diameter @ transform[:3, :3].T + transform[:3, 3]
+        near_centre = np.flatnonzero(np.linalg.norm(xyz - centre, axis=1) < 2.0 * diameter)
+        gap, _ = cKDTree(model).query(xyz[near_centre], distance_upper_bound=threshold_voxel(
+            diameter, cfg) * 3.0)
+        points = np.union1d(points, near_centre[np.isfinite(gap)])
         vid = len(pipes) + len(valves)
         instances[points] = vid
         instance_class[vid] = VALVE
         axis = transform[:3, 0] / np.linalg.norm(transform[:3, 0])
-        valves.append(Valve3D(xyz[points].mean(0), axis, valve_type, fitness, rmse, points))
+        # The model's origin is the valve centre on the pipe axis; the mean of the points
+        # (the seed's centre) sits on the visible top instead.
+        valves.append(Valve3D(transform[:3, 3].copy(), axis, valve_type, fitness, rmse, points))
     runs, elbows, tees = [], [], []
     for k in range(len(pipes)):
         members = np.flatnonzero(instances == k)
@@ -594,6 +499,7 @@ def extract(
     runs = unite_runs(runs, cfg)
     for valve in valves:
         refine_valve(valve, runs, cfg)
+    runs = _cut_at_valves(runs, valves)
     pipe_ends = _classify_ends(runs, valves, elbows, tees, xyz, cfg)
     return Extraction(runs, valves, elbows, tees, pipe_ends, instances, instance_class)
 

@@ -30,7 +30,7 @@ class Cloud:
     frame_id: str = "stereo"
 
     def __len__(self) -> int:
-        return int(len(self.xyz))
+        return len(self.xyz)
 
 
 def make_cloud(
@@ -86,7 +86,9 @@ def read_cloud(path: str | Path, stamp_ns: int = 0, frame_id: str = "stereo") ->
             raise ValueError(f"{path}: expected an (N, 3) or (N, 6) array, got shape {array.shape}")
         return make_cloud(xyz, rgb, stamp_ns, frame_id)
     if suffix not in (".pcd", ".ply"):
-        raise ValueError(f"{path}: unknown point cloud format {suffix!r}, expected .pcd, .ply or .npy")
+        raise ValueError(
+            f"{path}: unknown point cloud format {suffix!r}, expected .pcd, .ply or .npy"
+        )
     import open3d as o3d
 
     cloud = o3d.io.read_point_cloud(str(path))

@@ -42,6 +42,12 @@ class Cylinder:
     t_range: tuple[float, float]
     rms: float  # shell residual, m
 
+    def toward_sensor(self) -> np.ndarray:
+        """Unit vector square to the axis from its midpoint towards the sensor (the origin)."""
+        middle = self.point + 0.5 * (self.t_range[0] + self.t_range[1]) * self.direction
+        up = -middle + (middle @ self.direction) * self.direction
+        return up / np.linalg.norm(up)
+
     def axis_distance(self, xyz: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(distance to the axis line, position t along it) of points (N, 3)."""
         rel = xyz - self.point
@@ -168,17 +174,19 @@ class _CylinderFitter:
             return None
         return np.flatnonzero(in_shell & (t >= lo) & (t <= hi))
 
-    def run_support(self, point, direction, radius) -> int:
-        """Number of shell points on the longest continuous run of one hypothesis whose normals
-        agree with the cylinder's (ranks hypotheses: a rock patch fills a thick shell too)."""
-        members = self.run_members(point, direction, radius)
-        if members is None:
-            return 0
-        rel = self.xyz[members] - point
-        radial = rel - np.outer(rel @ direction, direction)
-        cos = np.einsum("ij,ij->i", radial, self.normals[members]) / np.maximum(
-            np.linalg.norm(radial, axis=1), 1e-9)
-        return int(np.sum(cos > np.cos(np.radians(2.0 * self.cfg.max_normal_error_deg))))
+    def support(self, hypotheses: list[tuple]) -> np.ndarray:
+        """Shell points whose normals agree with the cylinder, for every hypothesis at once
+        (ranks hypotheses: a rock patch fills a thick shell too, with the wrong normals)."""
+        point = np.array([h[0] for h in hypotheses])[:, None]  # (H, 1, 3)
+        direction = np.array([h[1] for h in hypotheses])[:, None]
+        radius = np.array([h[2] for h in hypotheses])[:, None]
+        rel = self.xyz[None] - point  # (H, N, 3)
+        radial = rel - np.sum(rel * direction, axis=2, keepdims=True) * direction
+        dist = np.maximum(np.linalg.norm(radial, axis=2), 1e-9)
+        in_shell = (np.abs(dist - radius) < self.tol[None]) & (np.sum(radial * self.xyz, 2) < 0)
+        cos = np.sum(radial * self.normals[None], axis=2) / dist
+        agree = cos > np.cos(np.radians(2.0 * self.cfg.max_normal_error_deg))
+        return np.sum(in_shell & agree, axis=1)
 
     def refine(
         self, members: np.ndarray, start: tuple | None = None, iterations: int = 3
@@ -198,13 +206,16 @@ class _CylinderFitter:
             u, v = _basis(direction)
             init = (np.array([(line_point - centroid) @ u, (line_point - centroid) @ v]), radius)
         # Only points near the starting line can join (keeps the iterations cheap).
+        reach = 1.5 * (self.r_max if start is None else start[2]) + 0.03
         rel = self.xyz - line_point
-        near = np.einsum("ij,ij->i", rel, rel) - (rel @ direction) ** 2 < (3.0 * self.r_max) ** 2
+        near = np.einsum("ij,ij->i", rel, rel) - (rel @ direction) ** 2 < reach**2
         sub = _CylinderFitter(self.xyz[near], self.normals[near], self.salient[near], self.cfg)
         cylinder = None
         for _ in range(iterations):
             u, v = _basis(direction)
-            q = np.c_[(pts - centroid) @ u, (pts - centroid) @ v]
+            # A few hundred points pin a circle down as well as thousands.
+            sample = pts[:: max(1, len(pts) // 400)] - centroid
+            q = np.c_[sample @ u, sample @ v]
             centre, radius = _fit_circle(q, self.r_min, self.r_max, init)
             point = centroid + centre[0] * u + centre[1] * v
             in_shell, dist, t = sub.shell(point, direction, radius)
@@ -236,9 +247,7 @@ class _CylinderFitter:
             return None
         if keep.sum() < cfg.min_pipe_points or cyl.rms > 0.5 * cyl.radius:
             return None
-        middle = cyl.point + 0.5 * (lo + hi) * cyl.direction
-        up = -middle + (middle @ cyl.direction) * cyl.direction  # towards the sensor
-        up /= np.linalg.norm(up)
+        up = cyl.toward_sensor()
         rel = self.xyz - cyl.point
         # A solid pipe hides everything inside the half of its bore facing the sensor; a rock
         # cut by a cylinder does not. (The far half fills with stereo smear at the silhouette.)
@@ -282,7 +291,8 @@ def _colour_regions(xyz: np.ndarray, rgb: np.ndarray, cfg: StereoConfig) -> list
     chroma = (rgb / total)[:, :2]
     median = np.median(chroma, axis=0)
     dev = chroma - median
-    cov = np.cov(dev[np.linalg.norm(dev, axis=1) < np.percentile(np.linalg.norm(dev, axis=1), 90)].T)
+    spread = np.linalg.norm(dev, axis=1)
+    cov = np.cov(dev[spread < np.percentile(spread, 90)].T)  # the frame's own colours
     d2 = np.einsum("ij,jk,ik->i", dev, np.linalg.inv(cov + 1e-9 * np.eye(2)), dev)
     salient = np.flatnonzero((d2 > cfg.colour_sigma**2) & (rgb.max(1) > 0.15))
     return _components(xyz, salient, cfg.grow_radius_m, cfg.min_pipe_points)
@@ -303,9 +313,21 @@ def _components(xyz: np.ndarray, idx: np.ndarray, radius: float, min_size: int) 
 def _pair_hypotheses(fitter: _CylinderFitter, rng: np.random.Generator, count: int):
     """Cylinders (point, direction, radius) from pairs of points with crossing normals."""
     xyz, normals = fitter.xyz, fitter.normals
+    # Seeds where the surface turns away from the dominant (seabed) normal: a pipe's flanks do,
+    # flat ground does not. Half the seeds are uniform so a pipe on a tilted bed is not missed.
+    dominant = np.median(normals, axis=0)
+    dominant /= np.linalg.norm(dominant)
+    turned = np.flatnonzero(normals @ dominant < np.cos(np.radians(20.0)))
     i = rng.integers(0, len(xyz), count)
+    if len(turned):
+        half = count // 2
+        i[:half] = turned[rng.integers(0, len(turned), half)]
+    # The partner lies in the tangent plane at a distance of the order of a pipe radius
+    # (log-uniform over the range): across a pipe, so that the two normals differ.
     offset = rng.normal(size=(count, 3))
-    offset *= rng.uniform(0.5, 1.5, (count, 1)) * fitter.r_max / np.linalg.norm(offset, axis=1)[:, None]
+    offset -= np.einsum("ij,ij->i", offset, normals[i])[:, None] * normals[i]
+    length = np.exp(rng.uniform(np.log(fitter.r_min), np.log(fitter.r_max), (count, 1)))
+    offset *= length / np.maximum(np.linalg.norm(offset, axis=1, keepdims=True), 1e-12)
     _, j = cKDTree(xyz).query(xyz[i] + offset)
     direction = np.cross(normals[i], normals[j])
     sin = np.linalg.norm(direction, axis=1)
@@ -322,8 +344,8 @@ def _pair_hypotheses(fitter: _CylinderFitter, rng: np.random.Generator, count: i
 
 
 def find_pipes(xyz: np.ndarray, rgb: np.ndarray | None, cfg: StereoConfig) -> list[Cylinder]:
-    """Accepted pipe cylinders in a cloud (the greedy best first; their points are removed
-    before the next search)."""
+    """Accepted pipe cylinders in a cloud: every hypothesis refined and tested, then the best
+    supported first, skipping any whose points an accepted one mostly holds already."""
     keep = downsample(xyz, cfg.seg_voxel_m)
     pts = xyz[keep]
     if len(pts) < cfg.min_pipe_points:
@@ -338,12 +360,12 @@ def find_pipes(xyz: np.ndarray, rgb: np.ndarray | None, cfg: StereoConfig) -> li
     fitter = _CylinderFitter(pts, estimate_normals(pts, cfg.normal_knn), salient, cfg)
     hypotheses = _pair_hypotheses(fitter, rng, cfg.pair_hypotheses)
     if hypotheses:
-        # Rank on a quarter of the points, refine only the best few.
-        sub = rng.choice(len(pts), max(len(pts) // 4, 1), replace=False)
+        # Rank on an eighth of the points, refine only the best few.
+        sub = rng.choice(len(pts), max(len(pts) // 8, 1), replace=False)
         coarse = _CylinderFitter(pts[sub], fitter.normals[sub], salient[sub], cfg)
-        support = [coarse.run_support(*h) for h in hypotheses]
+        support = coarse.support(hypotheses)
         for h in np.argsort(support)[::-1][: cfg.refine_hypotheses]:
-            if support[h] * 4 < cfg.min_pipe_points:
+            if support[h] * 8 < cfg.min_pipe_points:
                 break
             members = fitter.run_members(*hypotheses[h])
             if members is not None:
@@ -384,9 +406,7 @@ def segment_geometric(cloud: Cloud, cfg: StereoConfig) -> Segmentation:
         # within a valve's reach of the axis; valve bodies, stems and handles all are.
         reach = cfg.valve_reach_radii * cyl.radius
         near_run = (t >= cyl.t_range[0] - reach) & (t <= cyl.t_range[1] + reach)
-        middle = cyl.point + 0.5 * sum(cyl.t_range) * cyl.direction
-        up = -middle + (middle @ cyl.direction) * cyl.direction
-        up /= np.linalg.norm(up)
+        up = cyl.toward_sensor()
         height = (xyz - cyl.point) @ up
         valve_candidates.append((cyl, up, near_run & (height > cyl.radius + tol) & (dist < reach)))
     for cyl, up, attached in valve_candidates:
@@ -396,6 +416,10 @@ def segment_geometric(cloud: Cloud, cfg: StereoConfig) -> Segmentation:
             # rising above it is off to one side.
             offset = xyz[region].mean(0) - cyl.point
             lateral = abs(offset @ _cross(cyl.direction, up))
-            if lateral < cyl.radius and np.ptp(xyz[region], axis=0).max() < cfg.max_valve_extent_m:
+            # A valve's stem and handle stand well above its body; fittings (elbow and tee
+            # sockets, end flanges) are only a little wider than the pipe.
+            tall = ((xyz[region] - cyl.point) @ up).max() > cfg.valve_min_height_radii * cyl.radius
+            compact = np.ptp(xyz[region], axis=0).max() < cfg.max_valve_extent_m
+            if lateral < cyl.radius and tall and compact:
                 labels[region] = VALVE
     return Segmentation(labels, cylinders)

@@ -83,7 +83,8 @@ class PipeTrace:
 @dataclass(frozen=True)
 class SonarDetection:
     """What the frontend found in one fan: observations (sonar frame), the traces behind them,
-    the pipe pixel mask ``[bin, beam]`` and the seabed model used."""
+    the pipe pixel mask ``[bin, beam]`` (classical: the traces' returns; learned: every pipe
+    component of the U-Net, traced or not) and the seabed model used."""
 
     observations: list[PipeObservation]
     traces: list[PipeTrace]
@@ -131,12 +132,12 @@ class SonarFrontend:
         intensity = np.clip(np.asarray(fan.intensity, np.float32) / full_scale, 0.0, 1.0)
         first, last = seabed_band(intensity, self.cfg)
         if self._learned is not None:
-            traces = self._learned.traces(intensity, fan.ranges_m, fan.azimuths_rad, seabed)
+            traces, mask = self._learned.detect(intensity, fan.ranges_m, fan.azimuths_rad, seabed)
         else:
             traces = self._classical_traces(intensity, fan, seabed, (first, last))
-        mask = np.zeros(intensity.shape, bool)
-        for trace in traces:
-            mask[trace.pixels[:, 0], trace.pixels[:, 1]] = True
+            mask = np.zeros(intensity.shape, bool)
+            for trace in traces:
+                mask[trace.pixels[:, 0], trace.pixels[:, 1]] = True
         imaged = _ImagedSeabed(
             float(fan.ranges_m[first]) if last >= first else np.inf,
             float(fan.ranges_m[last]) if last >= first else -np.inf,
@@ -210,24 +211,19 @@ class SonarFrontend:
     def _end_kind(
         self, end_xy: np.ndarray, outward: np.ndarray, seabed: FlatSeabed, imaged: _ImagedSeabed
     ) -> PipeEnd:
-        """END when the axis, continued past this end by ``end_margin_m``, would still lie well
-        inside the imaged seabed: in the seabed band, inside the beams and inside the vertical
-        aperture (the pipe would be seen if it went on); CUT otherwise."""
-        margin = self.cfg.end_margin_m
-        probe = end_xy + margin * outward / max(float(np.linalg.norm(outward)), 1e-12)
+        """END when the axis, continued past this end by ``end_margin_m``, would still be
+        imaged: in the seabed band, inside the beams and inside the vertical aperture (the pipe
+        would be seen if it went on); CUT otherwise."""
+        unit = outward / max(float(np.linalg.norm(outward)), 1e-12)
+        probe = end_xy + self.cfg.end_margin_m * unit
         p_sonar = self._axis_to_sonar(probe[None], seabed)[0]
         r = float(np.linalg.norm(p_sonar))
         theta = float(np.arctan2(p_sonar[1], p_sonar[0]))
         phi = float(np.arcsin(p_sonar[2] / max(r, 1e-9)))
-        # The same margin across the beams and across the vertical aperture, as angles.
-        angle_margin = margin / max(r, 1e-6)
-        half_aperture = 0.5 * seabed.elevation_aperture_rad
         inside = (
-            imaged.first_range_m + margin < r < imaged.last_range_m - margin
-            and imaged.min_azimuth_rad + angle_margin
-            < theta
-            < imaged.max_azimuth_rad - angle_margin
-            and abs(phi) < half_aperture - angle_margin
+            imaged.first_range_m < r < imaged.last_range_m
+            and imaged.min_azimuth_rad < theta < imaged.max_azimuth_rad
+            and abs(phi) < 0.5 * seabed.elevation_aperture_rad
         )
         return PipeEnd.END if inside else PipeEnd.CUT
 

@@ -63,7 +63,7 @@ class LineSegment:
 def seabed_band(intensity: np.ndarray, cfg: SonarConfig) -> tuple[int, int]:
     """First and last range bin (inclusive) of the seabed band from the per-bin std; (0, -1)
     when the image has no band (flat)."""
-    std = intensity.std(axis=1)
+    std = intensity[:, ::4].std(axis=1)  # every 4th beam: the statistics, at a quarter of the cost
     window = min(cfg.savgol_window_bins, std.size - (1 - std.size % 2))
     smooth = savgol_filter(std, window, 2, mode="nearest") if window > 2 else std
     peak = smooth.max()
@@ -73,7 +73,7 @@ def seabed_band(intensity: np.ndarray, cfg: SonarConfig) -> tuple[int, int]:
     return int(above[0]), int(above[-1])
 
 
-def seabed_front(intensity: np.ndarray, every: int = 4) -> np.ndarray:
+def seabed_front(intensity: np.ndarray, every: int = 8) -> np.ndarray:
     """Range bin of the seabed's leading edge in each beam: the first bin where the smoothed
     profile crosses halfway from its 10th to its 90th percentile (water to seabed). The
     seabed's first return is a bright ridge along this edge, which a line fit would take for
@@ -117,21 +117,24 @@ def candidate_returns(
     band = cv2.blur(intensity[first : last + 1], (kernel_beams, kernel_bins))
     # The threshold follows the gain along the range (TVG residuals) and between sonars and
     # settings: a return must stand out of the seabed and noise statistics at its range by
-    # threshold_sigmas. Robust statistics (median, MAD over every 4th beam, then a running
+    # threshold_sigmas. Robust statistics (median, MAD over a subsample, then a running
     # median over range) so that a pipe crossing the beams, which fills much of a few range
     # bins, does not raise its own threshold.
-    sub = band[:, ::4]
+    sub = band[::2, ::8]  # every 2nd bin and 8th beam: the statistics vary slowly
     centre = np.median(sub, axis=1)
     spread = 1.4826 * np.median(np.abs(sub - centre[:, None]), axis=1)
-    window = min(cfg.savgol_window_bins, len(centre))
-    centre = median_filter(centre, window, mode="nearest")[:, None]
-    spread = median_filter(spread, window, mode="nearest")[:, None]
+    window = min(cfg.savgol_window_bins // 2 * 2 + 1, len(centre))
+    rows_all = np.arange(len(band))
+    centre = np.interp(rows_all, rows_all[::2], median_filter(centre, window // 2 + 1))[:, None]
+    spread = np.interp(rows_all, rows_all[::2], median_filter(spread, window // 2 + 1))[:, None]
     level = np.maximum(cfg.intensity_threshold, centre + cfg.threshold_sigmas * spread)
+    level = level.astype(np.float32)  # compare in the image's own precision
     rows, cols = np.nonzero(band > level)
     if rows.size > cfg.max_candidates:
-        # Pipes are the brightest echoes: a cap on the candidates bounds the k-d tree work.
-        brightest = np.argpartition(band[rows, cols], -cfg.max_candidates)[-cfg.max_candidates :]
-        rows, cols = rows[brightest], cols[brightest]
+        # A cap bounds the k-d tree work; an even stride keeps the candidates spread over the
+        # image (the brightest would favour the near range, where a pipe fills more pixels).
+        stride = int(np.ceil(rows.size / cfg.max_candidates))
+        rows, cols = rows[::stride], cols[::stride]
     rows = rows + first
     _, p_level, valid = seabed.project(
         ranges_m[rows], azimuths_rad[cols], 0.5 * cfg.pipe_diameter_m
@@ -184,7 +187,7 @@ def ransac_line(
     half_width: float,
     iterations: int,
     rng: np.random.Generator,
-    max_scored: int = 1500,
+    max_scored: int = 400,
 ) -> np.ndarray:
     """Inlier mask of the best line (most points within ``half_width``), refined by least
     squares on its inliers. All hypotheses are scored at once (vectorised) on a random subset of

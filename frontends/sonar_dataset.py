@@ -66,13 +66,13 @@ def generate(
     bar = tqdm(total=count, desc=progress, disable=progress is None, leave=False)
     world_index = 0
     while len(samples) < count:
-        world, sonar_factory = _random_world(cfg, seed, world_index, rng)
+        world, seabed, sonar_factory = _random_world(cfg, seed, world_index, rng)
         world_index += 1
         for _ in range(pings_per_world):
             if len(samples) == count:
                 break
             pipe_free = rng.random() < pipe_free_fraction
-            sample = _ping(cfg, world, sonar_factory, pipe_free, rng)
+            sample = _ping(cfg, world, seabed, sonar_factory, pipe_free, rng)
             if sample is not None:
                 samples.append(sample)
                 bar.update(1)
@@ -81,8 +81,8 @@ def generate(
 
 
 def _random_world(cfg, seed: int, index: int, rng: np.random.Generator):
-    """A world of this split with randomised relief and rocks, and a sonar maker with
-    randomised acoustics."""
+    """A world of this split with randomised relief and rocks, its seabed, and a sonar maker
+    with randomised acoustics."""
     from sim.layout import build_world as build_layout
     from sim.sensors.sonar import SonarSensor
     from sim.sensors.world import build_world as build_scene
@@ -106,7 +106,7 @@ def _random_world(cfg, seed: int, index: int, rng: np.random.Generator):
         )
         return SonarSensor(world, sonar_cfg, cfg.mission.topics.sonar_image, rng)
 
-    return world, sonar_factory
+    return world, layout.seabed, sonar_factory
 
 
 def _field_runs(world) -> list:
@@ -145,7 +145,7 @@ def _pipe_free_pose(
     return None
 
 
-def _ping(cfg, world, sonar_factory, pipe_free: bool, rng: np.random.Generator):
+def _ping(cfg, world, seabed, sonar_factory, pipe_free: bool, rng: np.random.Generator):
     """One ping from a random pose: looking at a pipe, or (``pipe_free``) at seabed and rocks
     with no structure in the fan. None when the draw did not give what was asked."""
     base_T_sonar = cfg.rig.base_T("sonar")
@@ -168,7 +168,7 @@ def _ping(cfg, world, sonar_factory, pipe_free: bool, rng: np.random.Generator):
     roll, pitch = rng.uniform(-0.035, 0.035, 2)
     world_T_base = np.eye(4)
     world_T_base[:3, :3] = Rotation.from_euler("xyz", [roll, pitch, heading]).as_matrix()
-    ground = float(world.seabed.height(*position))
+    ground = float(seabed.height(*position))
     world_T_base[:3, 3] = [position[0], position[1], ground + altitude]
     world_T_sonar = world_T_base @ base_T_sonar
     rendered = sonar_factory().render(world_T_sonar, 0)

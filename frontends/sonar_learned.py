@@ -101,11 +101,15 @@ def principal_curve(
 
 
 def _project_on_polyline(points: np.ndarray, polyline: np.ndarray) -> np.ndarray:
-    """Arc length along ``polyline`` of each point's nearest projection."""
+    """Arc length along ``polyline`` of each point's nearest projection; the end segments run
+    on beyond the ends, so the smoother's pull at the ends does not shorten the curve."""
     a, b = polyline[:-1], polyline[1:]
     seg = b - a
     length = np.maximum(np.linalg.norm(seg, axis=1), 1e-12)
-    u = np.clip(np.einsum("nsk,sk->ns", points[:, None] - a[None], seg) / length**2, 0.0, 1.0)
+    low = np.zeros(len(seg))
+    high = np.ones(len(seg))
+    low[0], high[-1] = -np.inf, np.inf
+    u = np.clip(np.einsum("nsk,sk->ns", points[:, None] - a[None], seg) / length**2, low, high)
     foot = a[None] + u[..., None] * seg[None]
     nearest = np.argmin(np.linalg.norm(points[:, None] - foot, axis=2), axis=1)
     start = np.concatenate([[0.0], np.cumsum(length)])
@@ -120,16 +124,19 @@ def quadratic_trace(
     if len(xy) < 5:
         return None
     _, t = principal_curve(xy)
-    if np.ptp(t) <= 0.0:
+    length = float(np.ptp(t))
+    if length <= 0.0:
         return None
-    coeffs = np.polyfit(t, xy, 2)  # (3, 2): one quadratic per coordinate
-    count = max(2, int(np.ceil(np.ptp(t) / spacing_m)) + 1)
-    s = np.linspace(t.min(), t.max(), count)
+    u = (t - t.min()) / length  # a unit parameter keeps the fit well conditioned
+    # Second order, unless the projections pile up on too few positions for it (a line then).
+    degree = min(2, np.unique(np.round(u, 3)).size - 1)
+    coeffs = np.polyfit(u, xy, degree)  # (degree + 1, 2): one polynomial per coordinate
+    count = max(2, int(np.ceil(length / spacing_m)) + 1)
+    s = np.linspace(0.0, 1.0, count)
     samples = np.stack([np.polyval(coeffs[:, k], s) for k in range(2)], axis=1)
-    residual = np.linalg.norm(xy - np.stack([np.polyval(coeffs[:, k], t) for k in range(2)], 1),
-                              axis=1)
-    rms = float(np.sqrt(np.mean(residual**2)))
-    return samples, regression_sigma(rms, t, s)
+    fitted = np.stack([np.polyval(coeffs[:, k], u) for k in range(2)], axis=1)
+    rms = float(np.sqrt(np.mean(np.sum((xy - fitted) ** 2, axis=1))))
+    return samples, regression_sigma(rms, u * length, s * length)
 
 
 @lru_cache(maxsize=4)
@@ -167,23 +174,26 @@ class LearnedSonarDetector:
         probability = torch.sigmoid(logits).numpy()
         return cv2.resize(probability, intensity.shape[::-1], interpolation=cv2.INTER_LINEAR)
 
-    def traces(
+    def detect(
         self,
         intensity: np.ndarray,
         ranges_m: np.ndarray,
         azimuths_rad: np.ndarray,
         seabed: FlatSeabed,
-    ) -> list[PipeTrace]:
-        """Pipe traces of a fan (``intensity[bin, beam]`` in 0..1)."""
+    ) -> tuple[list[PipeTrace], np.ndarray]:
+        """Pipe traces of a fan (``intensity[bin, beam]`` in 0..1) and its pipe mask: every
+        component of at least ``min_mask_pixels``; the largest ``max_segments`` become traces."""
         cfg = self.cfg
         mask = (self.probability(intensity, azimuths_rad) > cfg.mask_threshold).astype(np.uint8)
-        count, components, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+        _, components, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
         # The pixel floor is given at network_size: scale it to this fan's pixel count.
         floor = cfg.min_mask_pixels * mask.size / cfg.network_size**2
-        order = np.argsort(-stats[1:, cv2.CC_STAT_AREA]) + 1
+        areas = stats[1:, cv2.CC_STAT_AREA]
+        kept = np.flatnonzero(areas >= floor) + 1
+        kept = kept[np.argsort(-areas[kept - 1])]
         traces: list[PipeTrace] = []
-        for label in order[: cfg.max_segments]:
-            if stats[label, cv2.CC_STAT_AREA] < floor or count <= 1:
+        for label in kept:
+            if len(traces) == cfg.max_segments:
                 break
             component = components == label
             rows, cols = np.nonzero(skeleton(component))
@@ -196,6 +206,5 @@ class LearnedSonarDetector:
             samples, sigma = fit
             if np.linalg.norm(samples[-1] - samples[0]) < cfg.min_length_m:
                 continue
-            pixels = np.argwhere(component)
-            traces.append(PipeTrace(samples, sigma, int(valid.sum()), pixels))
-        return traces
+            traces.append(PipeTrace(samples, sigma, int(valid.sum()), np.argwhere(component)))
+        return traces, np.isin(components, kept)

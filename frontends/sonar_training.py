@@ -146,9 +146,9 @@ def fit(x_train: np.ndarray, y_train: np.ndarray, steps: int, batch: int, seed: 
 def train_sonar(
     seed: int = 0,
     out: Path | None = None,
-    train_count: int = 240,
+    train_count: int = 300,
     validation_count: int = 40,
-    steps: int = 1200,
+    steps: int = 1000,
     batch: int = 8,
 ) -> Path:
     """Simulate the data, train the U-Net, write the weights (default: the shipped file)."""

@@ -31,7 +31,9 @@ def load_valve_model(valve_type: str) -> np.ndarray:
 
     path = MODEL_DIR / f"valve_{valve_type}.ply"
     if not path.is_file():
-        raise FileNotFoundError(f"{path}: valve model missing (run python -m frontends.valve_models)")
+        raise FileNotFoundError(
+            f"{path}: valve model missing (run python -m frontends.valve_models)"
+        )
     points = np.asarray(o3d.io.read_point_cloud(str(path)).points)
     if len(points) == 0:
         raise ValueError(f"{path}: valve model has no points")

@@ -74,6 +74,7 @@ class PointTrack(Track):
     axis_sum: np.ndarray = field(default_factory=lambda: np.zeros(3))
     sizes_m: list[float] = field(default_factory=list)
     panel: int | None = None  # the plane track a hole is tied to
+    subtype: str | None = None  # e.g. a defect's type: tracks of different subtypes never merge
 
     def fuse(self, p_world: np.ndarray, covariance: np.ndarray) -> None:
         """Information-weighted fusion of a new world-frame measurement (candidates' estimate)."""
@@ -105,15 +106,13 @@ class RunTrack(Track):
     diameters_m: list[float] = field(default_factory=list)
     cross_covariance: np.ndarray = field(default_factory=lambda: np.eye(2) * 1e-4)
     direction_cov: np.ndarray = field(default_factory=lambda: np.eye(3))  # of direction_world
-    nodes: dict[int, int] = field(default_factory=dict)  # point track id -> run end side (0 or 1)
+    nodes: dict[int, int] = field(default_factory=dict)  # point track id -> end (0 low, 1 high s)
+    low_closed: bool = False  # a node (elbow, tee, valve, end) was seen at the low-s end
+    high_closed: bool = False
 
     def basis(self) -> np.ndarray:
         """(3, 2) two unit vectors across the axis."""
-        d = self.direction_world
-        helper = np.array([1.0, 0.0, 0.0]) if abs(d[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-        x = np.cross(helper, d)
-        x /= np.linalg.norm(x)
-        return np.column_stack([x, np.cross(d, x)])
+        return _across(self.direction_world)
 
     def extend(self, samples_world: np.ndarray) -> None:
         """Grow the seen extent with new samples."""
@@ -138,58 +137,73 @@ def axis_fit(
     and, with ``covariances``, the (3, 3) covariance of that direction.
 
     With ``covariances`` (N, 3, 3) the line minimises the samples' Mahalanobis distances
-    across it (Gauss-Newton over the 4 line parameters, from two starts, the better kept). A
-    sonar's samples are uncertain by metres in elevation: a plain principal axis would tilt.
+    across it (Gauss-Newton over the 4 line parameters from the principal axis). A sonar's
+    samples are uncertain by metres in elevation: a plain principal axis would tilt.
     """
     centroid = samples.mean(axis=0)
     _, _, vt = np.linalg.svd(samples - centroid)
     principal = _first_to_last(vt[0], samples)
     if covariances is None:
         return centroid, principal, None
-    chord = samples[-1] - samples[0]
-    starts = [principal] + ([chord / np.linalg.norm(chord)] if np.linalg.norm(chord) > 0 else [])
-    fits = [_line_gauss_newton(samples, covariances, centroid, d, iterations) for d in starts]
-    cost, point, direction, direction_cov = min(fits, key=lambda fit: fit[0])
+    point, direction, direction_cov = _line_gauss_newton(
+        samples, covariances, centroid, principal, iterations
+    )
     return point, _first_to_last(direction, samples), direction_cov
 
 
 def _across(direction: np.ndarray) -> np.ndarray:
     """(3, 2) two unit vectors across ``direction``."""
-    helper = np.array([1.0, 0.0, 0.0]) if abs(direction[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    x = np.cross(helper, direction)
-    x /= np.linalg.norm(x)
-    return np.column_stack([x, np.cross(direction, x)])
+    dx, dy, dz = direction
+    # x = helper cross direction, with the helper the axis least aligned with it.
+    x = np.array([0.0, -dz, dy]) if abs(dx) < 0.9 else np.array([dz, 0.0, -dx])
+    x /= np.sqrt(x @ x)
+    y = np.array([dy * x[2] - dz * x[1], dz * x[0] - dx * x[2], dx * x[1] - dy * x[0]])
+    return np.column_stack([x, y])
+
+
+def _inverse_2x2(m: np.ndarray) -> np.ndarray:
+    """Inverses of a stack (N, 2, 2) of symmetric positive-definite matrices."""
+    det = m[:, 0, 0] * m[:, 1, 1] - m[:, 0, 1] * m[:, 1, 0]
+    inverse = np.empty_like(m)
+    inverse[:, 0, 0], inverse[:, 1, 1] = m[:, 1, 1] / det, m[:, 0, 0] / det
+    inverse[:, 0, 1], inverse[:, 1, 0] = -m[:, 0, 1] / det, -m[:, 1, 0] / det
+    return inverse
 
 
 def _line_gauss_newton(
     samples: np.ndarray, covariances: np.ndarray, point: np.ndarray, direction: np.ndarray,
     iterations: int,
-) -> tuple[float, np.ndarray, np.ndarray, np.ndarray]:
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Minimise sum_i |B^T (p_i - c)|^2 under (B^T S_i B) over c (across) and d (tilt).
 
-    To first order, moving c by B dc changes the residual by -dc, tilting d by B dd changes
-    it by -s_i dd (s_i the sample's position along the axis).
+    To first order, moving c by B dc changes residual i by -dc and tilting d by B dd changes
+    it by -s_i dd (s_i the sample's position along the axis), so the normal equations are
+    sums of W_i, s_i W_i and s_i^2 W_i.
     """
     normal = np.eye(4)
-    cost = np.inf
     for _ in range(iterations):
         basis = _across(direction)
-        residual = (samples - point) @ basis
-        s = (samples - point) @ direction
-        info = np.linalg.inv(np.einsum("ji,njk,kl->nil", basis, covariances, basis))
-        jacobian = np.concatenate([-np.tile(np.eye(2), (len(s), 1, 1)), -s[:, None, None] * np.eye(2)], axis=2)
-        normal = np.einsum("nji,njk,nkl->il", jacobian, info, jacobian)
-        gradient = np.einsum("nji,njk,nk->i", jacobian, info, residual)
-        cost = float(np.einsum("ni,nij,nj->", residual, info, residual))
+        offsets = samples - point
+        residual = offsets @ basis
+        s = offsets @ direction
+        W = _inverse_2x2(basis.T @ covariances @ basis)
+        Wr = (W @ residual[:, :, None])[:, :, 0]
+        normal = np.block([
+            [W.sum(axis=0), (s[:, None, None] * W).sum(axis=0)],
+            [(s[:, None, None] * W).sum(axis=0), (s[:, None, None] ** 2 * W).sum(axis=0)],
+        ])
+        gradient = -np.concatenate([Wr.sum(axis=0), (s[:, None] * Wr).sum(axis=0)])
         step = -np.linalg.solve(normal + 1e-9 * np.eye(4), gradient)
         point = point + basis @ step[:2]
         direction = direction + basis @ step[2:]
-        direction /= np.linalg.norm(direction)
+        direction /= np.sqrt(direction @ direction)
         # Keep the point at the samples' middle along the axis.
         point = point + direction * float(((samples - point) @ direction).mean())
+        if step @ step < 1e-12:
+            break
     basis = _across(direction)
     direction_cov = basis @ np.linalg.inv(normal)[2:, 2:] @ basis.T
-    return cost, point, direction, direction_cov
+    return point, direction, direction_cov
 
 
 def _first_to_last(direction: np.ndarray, samples: np.ndarray) -> np.ndarray:
@@ -201,9 +215,9 @@ def cross_offset(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Information-weighted mean (2,) of the samples' offsets across an axis, and its covariance."""
     offsets = (samples - point) @ basis
-    info = np.linalg.inv(np.einsum("ij,njk,kl->nil", basis.T, covariances, basis))
+    info = _inverse_2x2(basis.T @ covariances @ basis)
     covariance = np.linalg.inv(info.sum(axis=0))
-    return covariance @ np.einsum("nij,nj->i", info, offsets), covariance
+    return covariance @ (info @ offsets[:, :, None]).sum(axis=0)[:, 0], covariance
 
 
 class Associator:
@@ -233,23 +247,33 @@ class Associator:
         p_world: np.ndarray,
         covariance: np.ndarray,
         drift: Any,
+        frame: int | None = None,
+        subtype: str | None = None,
     ) -> PointTrack | None:
         """The track of ``kind`` nearest ``p_world`` in Mahalanobis distance inside the gate.
 
         ``drift(track)`` is the (3, 3) world-position covariance the vehicle accumulated since
-        the track was last seen; confirmed tracks win over candidates at equal distance.
+        the track was last seen; confirmed tracks win over candidates at equal distance. With
+        ``frame``, a loop-closing match gets the wider ``loop_gate_probability`` gate: DR
+        covariances are optimistic over long loops, and PCM checks those matches afterwards.
         """
-        best, best_d2 = None, self._gate(3)
+        best, best_d2 = None, np.inf
+        gate, loop_gate = self._gate(3), chi2_gate(self.config.loop_gate_probability, 3)
         floor = np.eye(3) * self.config.track_sigma_floor_m**2
         for track in self.points[kind]:
-            if track.retired:
+            if track.retired or (subtype and track.subtype and subtype != track.subtype):
                 continue
             residual = p_world - track.p_world
+            if residual @ residual > self.config.search_radius_m**2:
+                continue
             innovation = covariance + track.covariance + floor + drift(track)
             # Cheap reject before solving: farther than 10 sigma of the innovation.
             if residual @ residual > 100.0 * np.trace(innovation):
                 continue
             d2 = mahalanobis2(residual, innovation)
+            closing = frame is not None and self.is_loop_closure(track, frame)
+            if d2 >= (loop_gate if closing else gate):
+                continue
             if d2 < best_d2 or (d2 == best_d2 and track.confirmed):
                 best, best_d2 = track, d2
         return best
@@ -278,29 +302,56 @@ class Associator:
 
         ``covariances`` (N, 3, 3) are the world covariances of the samples.
         """
-        _, direction, direction_cov = axis_fit(samples_world, covariances)
+        fit: tuple | None = None  # the observation's own axis, fitted only when needed
+        centre = samples_world.mean(axis=0)
+        radius2 = self.config.search_radius_m**2
         best, best_d2 = None, self._gate(4)
-        cos_max = np.cos(self.config.pipe_max_angle_rad)
         floor = np.eye(2) * self.config.track_sigma_floor_m**2
         direction_floor = np.eye(2) * self.config.run_direction_sigma_floor_rad**2
         for run in self.runs:
-            if run.retired or abs(direction @ run.direction_world) < cos_max:
+            if run.retired:
+                continue
+            to_centre = centre - run.point_world
+            along = to_centre @ run.direction_world
+            if to_centre @ to_centre - along * along > radius2:
                 continue
             s = (samples_world - run.point_world) @ run.direction_world
-            gap = self.config.pipe_max_gap_m
-            if s.max() < run.s_min - gap or s.min() > run.s_max + gap:
+            # A run grows along its axis, but not past an end where a node was seen.
+            gap_low = self.config.pipe_end_gap_m if run.low_closed else self.config.pipe_max_gap_m
+            gap_high = self.config.pipe_end_gap_m if run.high_closed else self.config.pipe_max_gap_m
+            if s.max() < run.s_min - gap_low or s.min() > run.s_max + gap_high:
                 continue
             basis = run.basis()
             offset, offset_cov = cross_offset(samples_world, covariances, run.point_world, basis)
             cross = offset_cov + basis.T @ drift(run) @ basis + run.cross_covariance + floor
+            d2 = mahalanobis2(offset, cross)
+            if d2 >= best_d2:
+                continue
+            if not self.determined(covariances):
+                # Its own axis is unknown (e.g. sonar elevation): gate on the offset alone.
+                if d2 < best_d2:
+                    best, best_d2 = run, d2
+                continue
+            if fit is None:
+                fit = axis_fit(samples_world, covariances)
+            _, direction, direction_cov = fit
             # The direction difference across the run's axis (2 dof), sign-aligned.
             aligned = direction if direction @ run.direction_world >= 0.0 else -direction
             tilt = basis.T @ (aligned - run.direction_world)
             tilt_cov = basis.T @ (direction_cov + run.direction_cov) @ basis + direction_floor
-            d2 = mahalanobis2(offset, cross) + mahalanobis2(tilt, tilt_cov)
+            d2 += mahalanobis2(tilt, tilt_cov)
             if d2 < best_d2:
                 best, best_d2 = run, d2
         return best
+
+    def determined(self, covariances: np.ndarray) -> bool:
+        """Whether a pipe observation fixes its own axis: every sample precise in 3-D.
+
+        A forward-looking sonar's samples are uncertain by up to metres in elevation, so on
+        its own it cannot tell a pipe's tilt: such observations join runs but start none.
+        """
+        sigma_max2 = float(np.linalg.eigvalsh(covariances).max())
+        return sigma_max2 <= self.config.run_seed_max_sigma_m**2
 
     def new_run(self, samples_world: np.ndarray, covariances: np.ndarray, frame: int) -> RunTrack:
         """Start a candidate run from one observation."""
@@ -321,23 +372,23 @@ class Associator:
     # ------------------------------------------------------------ planes
 
     def match_plane(
-        self, normal_world: np.ndarray, distance_m: float, covariance: np.ndarray, drift: Any
+        self, normal_world: np.ndarray, point_world: np.ndarray, covariance: np.ndarray, drift: Any
     ) -> PlaneTrack | None:
-        """The panel nearest a plane observation in (normal angle, distance), inside the gate.
+        """The panel nearest a plane observation in (normal angle, offset), inside the gate.
 
-        ``covariance`` is (2, 2) over (normal angle, distance).
+        ``point_world`` is a point of the observed plane where it was seen; the offset is its
+        distance from the panel's plane (a plane's distance from the far origin would mix in
+        the normal's noise times the lever arm). ``covariance`` is (2, 2) over (angle, offset).
         """
         best, best_d2 = None, self._gate(2)
+        floor = np.diag([self.config.run_direction_sigma_floor_rad, self.config.track_sigma_floor_m])
         for plane in self.planes:
             if plane.retired:
                 continue
-            cos = float(np.clip(normal_world @ plane.normal_world, -1.0, 1.0))
-            if cos < 0.0:  # same plane seen from its other side
-                cos, distance = -cos, -distance_m
-            else:
-                distance = distance_m
-            residual = np.array([np.arccos(cos), distance - plane.distance_m])
-            d2 = mahalanobis2(residual, covariance + plane.covariance + drift(plane))
+            cos = abs(float(np.clip(normal_world @ plane.normal_world, -1.0, 1.0)))
+            offset = float(plane.normal_world @ point_world - plane.distance_m)
+            residual = np.array([np.arccos(cos), offset])
+            d2 = mahalanobis2(residual, covariance + plane.covariance + drift(plane) + floor**2)
             if d2 < best_d2:
                 best, best_d2 = plane, d2
         return best
@@ -367,7 +418,10 @@ class Associator:
 
         def keep(track: Track) -> bool:
             stale = frame - track.first_frame >= every and track.count < self.config.confirm_count
-            return track.confirmed or not stale
+            # A candidate that never becomes determined (e.g. a run only a sonar saw) and was
+            # not seen for a while is dropped too.
+            lost = frame - track.last_frame >= self.config.candidate_timeout_keyframes
+            return track.confirmed or not (stale or lost)
 
         for kind, tracks in self.points.items():
             kept = [t for t in tracks if keep(t)]

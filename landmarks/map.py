@@ -55,6 +55,8 @@ def _point(track: PointTrack, estimate: MapEstimate) -> MapPoint:
         attributes["diameter_m"] = float(np.median(track.sizes_m))
     if track.panel is not None:
         attributes["panel"] = f"panel-{track.panel}"
+    if track.kind == PointKind.DEFECT and track.subtype is not None:
+        attributes["defect_type"] = track.subtype
     return MapPoint(
         point_id(track), track.kind, p_world, covariance, track.observations, attributes
     )

@@ -197,20 +197,28 @@ class NavigationConfig(_Section):
         description="gyro angle random walk, rad/s/sqrt(Hz) (VN-100: 0.0035 deg/s/rtHz)",
     )
     heading_bias_rad: float = Field(
-        _deg(1.0), description="AHRS magnetic heading bias (fixed), rad"
+        _deg(0.5), description="AHRS magnetic heading bias (fixed), rad"
     )
     heading_deviation_rad: tuple[float, float] = Field(
-        (_deg(1.5), _deg(2.0)),
+        (_deg(1.0), _deg(1.5)),
         description="hard-iron compass deviation A sin(yaw) + B cos(yaw): (A, B), rad",
+    )
+    heading_disturbance_rad: float = Field(
+        _deg(2.0),
+        ge=0.0,
+        description="magnetic disturbance (steel pipes, thrusters): Gauss-Markov sigma, rad",
+    )
+    heading_disturbance_time_s: float = Field(
+        30.0, gt=0.0, description="correlation time of the magnetic disturbance, s"
     )
     heading_noise_rad: float = Field(_deg(0.3), ge=0.0, description="AHRS heading white noise, rad")
     heading_sigma_rad: float = Field(
-        _deg(2.0),
+        _deg(2.5),
         gt=0.0,
-        description="heading accuracy the DR covariance assumes, rad (VN-100: 2 deg)",
+        description="heading accuracy the DR covariance assumes, rad (VN-100: 2 deg + disturbance)",
     )
     heading_time_constant_s: float = Field(
-        60.0, gt=0.0, description="complementary filter: gyro short-term, compass over this long, s"
+        10.0, gt=0.0, description="complementary filter: gyro short-term, compass over this long, s"
     )
     attitude_noise_rad: float = Field(
         _deg(0.1), gt=0.0, description="AHRS roll/pitch noise, rad (VN-100: 0.1 deg pitch/roll)"

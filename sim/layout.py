@@ -318,7 +318,7 @@ _WALL_DEFECTS = ("crack", "fracture", "surface_damage", "deposit")
 
 
 def _sewer(
-    cfg: WorldConfig, seabed: Seabed, rng: np.random.Generator, first_defect: int, first_end: int
+    cfg: WorldConfig, seabed: Seabed, rng: np.random.Generator, first_end: int
 ) -> tuple[list[MapPoint], PipeRun]:
     sewer = cfg.sewer
     radius = sewer.inner_diameter_m / 2
@@ -349,7 +349,7 @@ def _sewer(
     for along in np.arange(sewer.joint_spacing_m, sewer.length_m, sewer.joint_spacing_m):
         defects.append(
             MapPoint(
-                f"defect-{first_defect + len(defects)}",
+                f"defect-{len(defects)}",
                 PointKind.DEFECT,
                 mouth + np.array([along, 0.0, 0.0]),
                 attributes={"defect_type": "joint", "pipe": run.id, "size_m": 0.02},
@@ -363,7 +363,7 @@ def _sewer(
         kind = _WALL_DEFECTS[int(rng.integers(len(_WALL_DEFECTS)))]
         defects.append(
             MapPoint(
-                f"defect-{first_defect + len(defects)}",
+                f"defect-{len(defects)}",
                 PointKind.DEFECT,
                 mouth + wall,
                 attributes={
@@ -421,7 +421,7 @@ def build_world(cfg: WorldConfig, seed: int) -> World:
     _pipe_field(builder, cfg)
     panel, holes = _net(cfg, seabed, rng)
     end_count = len([p for p in builder.points if p.kind == PointKind.PIPE_END])
-    sewer_points, sewer_run = _sewer(cfg, seabed, rng, first_defect=0, first_end=end_count)
+    sewer_points, sewer_run = _sewer(cfg, seabed, rng, first_end=end_count)
     runs = [*builder.runs, sewer_run]
     seabed = Seabed(
         seabed.z_m,

@@ -212,7 +212,7 @@ def simulate(config: InfraslamConfig, out_dir: Path, seed: int) -> SimResult:
         streams = [nav_events, _sensor_events(suite, truth, frames)]
         streams += [oracle.events(s) for s in oracle.sensors()]
         progress = tqdm(
-            total=round((truth.end_ns - truth.start_ns) * 1e-9, 1),
+            total=(truth.end_ns - truth.start_ns) * 1e-9,
             desc="simulate",
             unit="s",
             mininterval=0.5,
@@ -225,7 +225,7 @@ def simulate(config: InfraslamConfig, out_dir: Path, seed: int) -> SimResult:
             if stamp - shown_ns >= 1_000_000_000:  # advance the bar in vehicle seconds
                 progress.update((stamp - shown_ns) * 1e-9)
                 shown_ns = stamp
-        progress.update((truth.end_ns - shown_ns) * 1e-9)
+        progress.n = progress.total  # exactly, whatever the float sum of the updates
         progress.close()
 
     map_path = out_dir / "ground_truth" / "map.json"

@@ -6,9 +6,11 @@ Sensors, at ``config.sim.navigation.rate_hz``:
 - DVL: body-frame velocity with a fixed scale error and white noise; during bottom-lock loss
   (fault) there is no velocity and DR coasts on the last one.
 - gyro (z): true yaw increment + bias (fixed + random walk) * dt + angle random walk.
-- compass: true yaw + fixed bias + hard-iron deviation ``A sin(yaw) + B cos(yaw)`` + noise (+ a
-  bias jump, fault). The deviation changes sign between opposite survey lines, so its lateral
-  errors add up over a lawnmower instead of cancelling: drift grows with distance travelled.
+- compass: true yaw + fixed bias + hard-iron deviation ``A sin(yaw) + B cos(yaw)`` + a
+  Gauss-Markov magnetic disturbance (steel pipes, thrusters) + noise (+ a bias jump, fault).
+  The deviation changes sign between opposite survey lines, so its lateral errors add up over
+  a lawnmower instead of cancelling, and the disturbance wanders: drift grows with distance
+  travelled and is not a rigid rotation that a trajectory alignment would remove.
 - roll/pitch (AHRS, gravity-referenced) and depth: near-absolute, white noise.
 
 DR: heading from a complementary filter (gyro short-term, compass with time constant tau),
@@ -107,7 +109,8 @@ def simulate_navigation(
     gyro_increment += rng.normal(0.0, cfg.gyro_arw_rad_s_rthz * math.sqrt(dt), count)
     deviation_a, deviation_b = cfg.heading_deviation_rad
     compass = (
-        yaw_true
+        _gauss_markov(rng, count, cfg.heading_disturbance_rad, cfg.heading_disturbance_time_s, dt)
+        + yaw_true
         + cfg.heading_bias_rad
         + deviation_a * np.sin(yaw_true)
         + deviation_b * np.cos(yaw_true)
@@ -189,6 +192,19 @@ def simulate_navigation(
         depth_variance=cfg.depth_noise_m**2,
         dvl_locked=locked,
     )
+
+
+def _gauss_markov(
+    rng: np.random.Generator, count: int, sigma: float, time_s: float, dt: float
+) -> np.ndarray:
+    """A stationary first-order Gauss-Markov sequence (standard deviation ``sigma``)."""
+    decay = math.exp(-dt / time_s)
+    drive = sigma * math.sqrt(1.0 - decay**2) * rng.standard_normal(count)
+    values = np.empty(count)
+    values[0] = sigma * rng.standard_normal()
+    for k in range(1, count):
+        values[k] = decay * values[k - 1] + drive[k]
+    return values
 
 
 def _body_rates(world_R_body: np.ndarray, dt: float) -> np.ndarray:

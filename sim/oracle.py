@@ -166,7 +166,7 @@ class Oracle:
         found = (
             self._points(cfg, sensor, sensor_T_world, origin, stamp_ns)
             + self._pipes(cfg, sensor, sensor_T_world, origin, stamp_ns)
-            + self._planes(cfg, sensor, sensor_T_world, world_T_sensor, stamp_ns)
+            + self._planes(cfg, sensor, world_T_sensor, stamp_ns)
         )
         kept = [item for item in found if self.rng.random() >= self.cfg.miss_probability]
         false_count = int(self.rng.poisson(self.cfg.false_positive_rate * len(found))) + clutter
@@ -318,7 +318,6 @@ class Oracle:
         self,
         cfg: OracleSensorConfig,
         sensor: str,
-        sensor_T_world: np.ndarray,
         world_T_sensor: np.ndarray,
         stamp_ns: int,
     ) -> list[LabelledObservation]:

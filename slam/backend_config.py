@@ -101,19 +101,31 @@ class AssociationConfig(BaseModel):
         ge=1,
         description="every K keyframes, drop candidates older than K seen fewer than confirm_count",
     )
+    search_radius_m: float = Field(
+        3.0,
+        gt=0.0,
+        description="tracks farther than this from an observation are not considered (a bound "
+        "on drift between revisits), m",
+    )
     track_sigma_floor_m: float = Field(
         0.05,
         gt=0.0,
         description="a track's fused position sigma never drops below this in gating (its "
         "estimate also carries pose errors that fusion does not model), m",
     )
-    pipe_max_angle_rad: float = Field(
-        0.5, gt=0.0, description="largest angle between a pipe observation and its run, radians"
+    run_seed_max_sigma_m: float = Field(
+        0.25,
+        gt=0.0,
+        description="a pipe observation starts a run only if every sample's sigma is below this "
+        "(a sonar's elevation is not), m",
     )
     run_confirm_direction_sigma_rad: float = Field(
         0.05,
         gt=0.0,
         description="a candidate run enters the graph once its direction sigma is below this, rad",
+    )
+    candidate_timeout_keyframes: int = Field(
+        20, ge=1, description="an unconfirmed candidate unseen for this many keyframes is dropped"
     )
     max_pending: int = Field(
         30, ge=1, description="observations a candidate landmark buffers at most (the latest)"
@@ -130,6 +142,12 @@ class AssociationConfig(BaseModel):
         30,
         ge=1,
         description="an association to a landmark unseen for this many keyframes closes a loop",
+    )
+    loop_gate_probability: float = Field(
+        0.9999,
+        gt=0.0,
+        lt=1.0,
+        description="wider chi-square gate for loop-closing matches (PCM checks them), probability",
     )
     pcm_window_keyframes: int = Field(
         10,

@@ -484,6 +484,58 @@ def simulate_command(
         typer.echo(f"preview: {path}")
 
 
+@app.command("run")
+def run_command(
+    mission: Annotated[
+        Path, typer.Argument(help="a ROS1 .bag, a ROS2 bag folder (.db3) or an .mcap file")
+    ],
+    config: ConfigOption = None,
+    frontends: Annotated[
+        Literal["oracle", "sensors"],
+        typer.Option(
+            "--frontends",
+            help="oracle: the simulator's oracle observation topics; sensors: the frontends",
+        ),
+    ] = "oracle",
+    out: Annotated[
+        Path | None,
+        typer.Option("--out", "-o", help="run folder (default: output.root/<mission>/<time>)"),
+    ] = None,
+    as_json: JsonOption = False,
+) -> None:
+    """Run the SLAM backend over a mission and write the run folder: config.yaml,
+    trajectory_slam.tum, trajectory_dr.tum, trajectory_gt.tum (with ground truth), map.json
+    and metrics.json (against DIR/ground_truth/map.json when it is next to the mission).
+
+    Example: infraslam simulate --seed 11 -o sim11 &&
+    infraslam run sim11/mission.mcap --frontends oracle -o runs/sim11
+    """
+    from slam.pipeline import run_mission
+
+    result = run_mission(mission, config_from(config), out, frontends=frontends)
+    metrics = result.metrics
+    if as_json:
+        echo_json(metrics)
+        return
+    typer.echo(f"run folder: {result.run_dir}")
+    trajectory = metrics.get("trajectory", {})
+    if trajectory:
+        slam, dr = trajectory["slam"]["ate_rmse_m"], trajectory["dr"]["ate_rmse_m"]
+        typer.echo(f"ATE RMSE: SLAM {slam:.3f} m, DR {dr:.3f} m (ratio {slam / dr:.2f})")
+    for kind, values in metrics.get("map", {}).items():
+        rmse = values.get("position_rmse_m")
+        typer.echo(
+            f"  {kind:<9} est {values['n_est']:>3} gt {values['n_gt']:>3}  "
+            f"P {values['precision']:.2f} R {values['recall']:.2f}  "
+            f"RMSE {'-' if rmse is None else f'{rmse:.3f} m'}  duplicates {values['duplicates']}"
+        )
+    runtime = metrics["runtime"]
+    typer.echo(
+        f"iSAM2 update median {runtime['isam2_update_ms_median']:.1f} ms, "
+        f"p99 {runtime['isam2_update_ms_p99']:.1f} ms; backend {runtime['backend_s']:.1f} s"
+    )
+
+
 def main() -> None:
     """Entry point of the console script."""
     debug = "--debug" in sys.argv[1:]

@@ -275,18 +275,29 @@ def plane_factor(
     )
 
 
+def plane(normal: np.ndarray, distance_m: float) -> gtsam.OrientedPlane3:
+    """The plane ``normal . p = distance_m`` (our convention) as GTSAM's ``n . p + d = 0``."""
+    return gtsam.OrientedPlane3(gtsam.Unit3(np.asarray(normal, dtype=float)), -float(distance_m))
+
+
+def plane_parts(value: gtsam.OrientedPlane3) -> tuple[np.ndarray, float]:
+    """``(normal, distance_m)`` with ``normal . p = distance_m`` of a GTSAM plane."""
+    return value.normal().point3(), -float(value.distance())
+
+
 def point_on_plane_error(
-    p_world: np.ndarray, plane: gtsam.OrientedPlane3, sigma_m: float, want_jacobians: bool = False
+    p_world: np.ndarray, world_plane: gtsam.OrientedPlane3, sigma_m: float, want_jacobians: bool = False
 ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
-    """Whitened signed distance (1,) of a point from a plane, with Jacobians wrt point and plane."""
-    normal = plane.normal()
+    """Whitened signed distance (1,) of a point from a plane, with Jacobians wrt point and plane
+    (GTSAM's plane convention ``n . p + d = 0``)."""
+    normal = world_plane.normal()
     n = normal.point3()
-    residual = np.array([(n @ p_world - plane.distance()) / sigma_m])
+    residual = np.array([(n @ p_world + world_plane.distance()) / sigma_m])
     if not want_jacobians:
         return residual, None, None
     J_p = n[None, :] / sigma_m
     # OrientedPlane3 retracts its normal through the Unit3 basis and its distance additively.
-    J_plane = np.hstack([np.asarray(p_world) @ normal.basis(), [-1.0]])[None, :] / sigma_m
+    J_plane = np.hstack([np.asarray(p_world) @ normal.basis(), [1.0]])[None, :] / sigma_m
     return residual, J_p, J_plane
 
 

@@ -144,6 +144,9 @@ class SlamGraph:
         reader = _READERS[chr(gtsam.Symbol(key).chr())]
         if not self.isam.valueExists(key):
             return getattr(self._new_values, f"at{reader}")(key)
+        if reader == "OrientedPlane3":  # no typed single-key estimate in the wrapper for planes
+            linear = self.isam.getLinearizationPoint().atOrientedPlane3(key)
+            return linear.retract(self.isam.getDelta().at(key))
         return getattr(self.isam, f"calculateEstimate{reader}")(key)
 
     def values_of(self, keys: list[int]) -> gtsam.Values:

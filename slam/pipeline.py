@@ -18,10 +18,10 @@ at any time; ``finish()`` runs the batch refinement. Per keyframe it:
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import gtsam
 import numpy as np
@@ -29,7 +29,7 @@ from scipy.spatial.transform import Rotation
 from tqdm import tqdm
 
 from eval.config import EvaluationConfig
-from eval.map_metrics import evaluate_map
+from eval.map_metrics import evaluate_map, transform_map
 from eval.metrics import evaluate as evaluate_trajectory
 from eval.trajectory import Trajectory, format_tum
 from frontends.observations import (
@@ -136,7 +136,8 @@ class Backend:
         """``base_T(frame_id)`` gives ``base_T_sensor``; ``world_T_body0`` anchors the first
         keyframe (identity by default, e.g. the first DR pose)."""
         self.config = config
-        self.base_T = base_T
+        self._base_T = base_T
+        self._extrinsics: dict[str, np.ndarray] = {}
         self.world_T_body0 = np.eye(4) if world_T_body0 is None else np.asarray(world_T_body0)
         self.graph = SlamGraph(config.solver)
         self.associator = Associator(config.association)
@@ -147,6 +148,7 @@ class Backend:
         self._absolute_done: dict[type, int] = {}  # measurement type -> last keyframe given one
         self._pose_cov: dict[int, np.ndarray] = {}
         self._last_pose_cov: dict[int, np.ndarray] = {}  # track id -> pose covariance last seen
+        self._relative_cache: dict[tuple[int, int], np.ndarray] = {}
         self._run_samples: dict[int, list[tuple[int, np.ndarray, FactorRecord]]] = {}
         self._loops: list[_LoopCandidate] = []
         self._touched: set[int] = set()
@@ -161,7 +163,14 @@ class Backend:
             "loop_closures_accepted": 0,
             "loop_closures_rejected": 0,
             "unattached": 0,
+            "pipes_unmatched": 0,
         }
+
+    def base_T(self, frame_id: str) -> np.ndarray:
+        """``base_T_sensor`` of a frame (cached: extrinsics do not change during a run)."""
+        if frame_id not in self._extrinsics:
+            self._extrinsics[frame_id] = np.asarray(self._base_T(frame_id), dtype=float)
+        return self._extrinsics[frame_id]
 
     # ------------------------------------------------------------ feeding
 
@@ -290,14 +299,12 @@ class Backend:
         kf_T_body: np.ndarray,
         delta_cov: np.ndarray,
     ) -> _Item:
-        kf_T_sensor = kf_T_body @ self.base_T(observation.frame_id)
         body_T_sensor = self.base_T(observation.frame_id)
+        kf_T_sensor = kf_T_body @ body_T_sensor
         world_R_kf = self.graph.value(X(frame)).rotation().matrix()
         world_R_sensor = world_R_kf @ kf_T_sensor[:3, :3]
         if isinstance(observation, PlaneObservation):
-            plane_sensor = gtsam.OrientedPlane3(
-                gtsam.Unit3(observation.normal), observation.distance_m
-            )
+            plane_sensor = factors.plane(observation.normal, observation.distance_m)
             plane_kf = plane_sensor.transform(gtsam.Pose3(np.linalg.inv(kf_T_sensor)))
             # DR delta inflation: its rotation tilts the normal, its translation shifts the offset.
             normal_kf = plane_kf.normal().point3()
@@ -329,9 +336,15 @@ class Backend:
         p_kf = p_body @ kf_T_body[:3, :3].T + kf_T_body[:3, 3]
         R_ks = kf_T_sensor[:3, :3]
         cov_kf = np.einsum("ij,njk,lk->nil", R_ks, covs, R_ks)
-        for i, p in enumerate(p_body):
-            jac = _point_jacobian(kf_T_body[:3, :3], p)
-            cov_kf[i] += jac @ delta_cov @ jac.T
+        # The DR delta's uncertainty moves each point by d(T p)/d(xi) = R [-[p]x, I].
+        jac = np.concatenate(
+            [
+                -(kf_T_body[:3, :3] @ factors.skew(p_body)),
+                np.broadcast_to(kf_T_body[:3, :3], (len(p_body), 3, 3)),
+            ],
+            axis=2,
+        )
+        cov_kf += jac @ delta_cov @ jac.transpose(0, 2, 1)
         if isinstance(observation, PointObservation):
             return _Item(frame, observation, p_kf[0], cov_kf[0], world_R_sensor=world_R_sensor)
         return _Item(frame, observation, p_kf, cov_kf, world_R_sensor=world_R_sensor)
@@ -345,15 +358,25 @@ class Backend:
 
     def _drift(self, item: _Item, p_kf: np.ndarray) -> Callable[[Track], np.ndarray]:
         """World covariance the vehicle accumulated since a track was last seen (at ``p_kf``)."""
-        now = self._pose_covariance(item.frame)
         jac = _point_jacobian(self.graph.value(X(item.frame)).rotation().matrix(), p_kf)
 
         def drift(track: Track) -> np.ndarray:
-            then = self._last_pose_cov.get(track.id)
-            relative = now if then is None else _psd(now - then)
-            return jac @ relative @ jac.T
+            return jac @ self._relative_pose_cov(track, item.frame) @ jac.T
 
         return drift
+
+    def _relative_pose_cov(self, track: Track, frame: int) -> np.ndarray:
+        """Pose covariance gained between the track's last sighting and ``frame`` (cached)."""
+        cache_key = (track.id, frame)
+        cached = self._relative_cache.get(cache_key)
+        if cached is None:
+            now = self._pose_covariance(frame)
+            then = self._last_pose_cov.get(track.id)
+            cached = now if then is None else _psd(now - then)
+            if len(self._relative_cache) > 10_000:
+                self._relative_cache.clear()
+            self._relative_cache[cache_key] = cached
+        return cached
 
     def _seen(self, track: Track, item: _Item) -> None:
         track.seen(item.frame)
@@ -386,9 +409,12 @@ class Backend:
             world_R_kf = pose.rotation().matrix()
             samples.append(pending.p_kf @ world_R_kf.T + np.asarray(pose.translation()))
             covs.append(world_R_kf @ pending.cov_kf @ world_R_kf.T)
+        samples_all = np.vstack(samples)
         run.point_world, run.direction_world, run.direction_cov = axis_fit(
-            np.vstack(samples), np.vstack(covs)
+            samples_all, np.vstack(covs)
         )
+        s_all = (samples_all - run.point_world) @ run.direction_world
+        run.s_min, run.s_max = float(s_all.min()), float(s_all.max())
 
     def _determined(self, track: Track) -> bool:
         """Whether a candidate's geometry is known well enough to enter the graph.
@@ -407,9 +433,12 @@ class Backend:
         assert isinstance(observation, PointObservation)
         p_world, cov_world = self._world(item, item.p_kf, item.cov_kf)
         drift = self._drift(item, item.p_kf)
-        track = forced or self.associator.match_point(observation.kind, p_world, cov_world, drift)
+        subtype = _subtype(observation)
+        track = forced or self.associator.match_point(
+            observation.kind, p_world, cov_world, drift, item.frame, subtype
+        )
         if track is None:
-            track = self.associator.new_point(observation.kind, p_world, cov_world, item.frame)
+            track = self._new_point(item, p_world, cov_world)
         elif not track.confirmed:
             track.fuse(p_world, cov_world)
         assert isinstance(track, PointTrack)
@@ -420,6 +449,13 @@ class Backend:
             self._seen(track, item)
             self._add_factor(track, item)
 
+    def _new_point(self, item: _Item, p_world: np.ndarray, cov_world: np.ndarray) -> PointTrack:
+        observation = item.observation
+        assert isinstance(observation, PointObservation)
+        track = self.associator.new_point(observation.kind, p_world, cov_world, item.frame)
+        track.subtype = _subtype(observation)
+        return track
+
     def _associate_pipe(self, item: _Item, forced: Track | None) -> None:
         pose = self.graph.value(X(item.frame))
         world_R_kf = pose.rotation().matrix()
@@ -428,6 +464,9 @@ class Backend:
         drift = self._drift(item, item.p_kf.mean(axis=0))
         run = forced or self.associator.match_run(samples_world, covs_world, drift)
         if run is None:
+            if not self.associator.determined(covs_world):
+                self.stats["pipes_unmatched"] += 1
+                return
             run = self.associator.new_run(samples_world, covs_world, item.frame)
         assert isinstance(run, RunTrack)
         run.extend(samples_world)
@@ -440,22 +479,22 @@ class Backend:
         assert item.plane_kf is not None and item.plane_cov is not None
         pose = self.graph.value(X(item.frame))
         plane_world = item.plane_kf.transform(pose.inverse())
-        normal, distance = plane_world.normal().point3(), plane_world.distance()
+        normal, distance = factors.plane_parts(plane_world)
         cov2 = np.diag([0.5 * (item.plane_cov[0, 0] + item.plane_cov[1, 1]), item.plane_cov[2, 2]])
-        now = self._pose_covariance(item.frame)
 
         def drift(track: Track) -> np.ndarray:
-            then = self._last_pose_cov.get(track.id)
-            relative = now if then is None else _psd(now - then)
+            relative = self._relative_pose_cov(track, item.frame)
             rot = np.trace(relative[:3, :3]) / 3.0
             return np.diag([rot, normal @ relative[3:, 3:] @ normal])
 
-        plane = forced or self.associator.match_plane(normal, distance, cov2, drift)
+        # Where the plane was seen: the sensor's foot point on it.
+        sensor_world = pose.transformFrom(item.p_kf)
+        seen_world = sensor_world - (sensor_world @ normal - distance) * normal
+        plane = forced or self.associator.match_plane(normal, seen_world, cov2, drift)
         if plane is None:
             plane = self.associator.new_plane(normal, distance, cov2, item.frame)
         assert isinstance(plane, PlaneTrack)
-        sensor_world = pose.transformFrom(item.p_kf)
-        plane.points_world.append(sensor_world - (sensor_world @ normal - distance) * normal)
+        plane.points_world.append(seen_world)
         self._route(plane, item, None, cov2)
 
     # ------------------------------------------------------------ graph edits
@@ -473,9 +512,7 @@ class Backend:
         else:
             assert isinstance(track, PlaneTrack)
             track.key = N(track.id)
-            self.graph.add_value(
-                track.key, gtsam.OrientedPlane3(gtsam.Unit3(track.normal_world), track.distance_m)
-            )
+            self.graph.add_value(track.key, factors.plane(track.normal_world, track.distance_m))
         pending, track.pending = track.pending, []
         for item in pending:
             self._add_factor(track, item)
@@ -528,7 +565,11 @@ class Backend:
             )
             if node is None or not node.confirmed or node.id in run.nodes:
                 continue
-            run.nodes[node.id] = side
+            s_node = float((node.p_world - run.point_world) @ run.direction_world)
+            high = abs(s_node - run.s_max) < abs(s_node - run.s_min)
+            run.nodes[node.id] = int(high)
+            run.high_closed |= high
+            run.low_closed |= not high
             self.graph.add(
                 factors.node_on_line_factor(
                     node.key, run.key, self.config.factors.node_on_line_sigma_m
@@ -556,7 +597,6 @@ class Backend:
     def _undo(self, record: FactorRecord) -> None:
         """Remove a factor whose residual shows a wrong association."""
         track, item = record.tag
-        print("UNDO", type(track).__name__, track.id, item.frame, factors.whitened_chi2(record.factor, self.graph.values_of(list(record.factor.keys()))), record.factor.dim())
         self.graph.remove(record)
         track.observations -= 1
         self.stats["undone"] += 1
@@ -568,6 +608,11 @@ class Backend:
             # Every measurement of it was wrong: keep the graph solvable, drop it from the map.
             track.retired = True
             self.graph.add(self._weak_anchor(track, item))
+        if isinstance(track, PointTrack):
+            # The observation was of something else: it may start its own landmark.
+            p_world, cov_world = self._world(item, item.p_kf, item.cov_kf)
+            reborn = self._new_point(item, p_world, cov_world)
+            reborn.pending.append(item)
 
     def _weak_anchor(self, track: Track, item: _Item) -> gtsam.NonlinearFactor:
         """A factor holding a retired landmark where it is, with no information to speak of."""
@@ -606,11 +651,9 @@ class Backend:
 
     def _refresh_tracks(self, full: bool) -> None:
         """Copy the graph estimate into the tracks used for association."""
-        if full:
-            tracks = [t for ts in self.associator.points.values() for t in ts]
-            tracks += self.associator.runs + self.associator.planes
-        else:
-            tracks = [t for t in self._all_tracks() if t.id in self._touched]
+        tracks = self._all_tracks()
+        if not full:
+            tracks = [t for t in tracks if t.id in self._touched]
         self._touched = set()
         for track in tracks:
             if not track.confirmed or not self.graph.isam.valueExists(track.key):
@@ -619,10 +662,13 @@ class Backend:
             if isinstance(track, PointTrack):
                 track.p_world = np.asarray(value)
             elif isinstance(track, RunTrack):
-                track.point_world = np.asarray(value.translation())
-                track.direction_world = value.rotation().matrix()[:, 2]
+                point, direction = np.asarray(value.translation()), value.rotation().matrix()[:, 2]
+                # Keep the seen extent where it was: it is measured from the run's origin.
+                shift = float((track.point_world - point) @ direction)
+                track.s_min, track.s_max = track.s_min + shift, track.s_max + shift
+                track.point_world, track.direction_world = point, direction
             else:
-                track.normal_world, track.distance_m = value.normal().point3(), value.distance()
+                track.normal_world, track.distance_m = factors.plane_parts(value)
 
     def _all_tracks(self) -> list[Track]:
         tracks: list[Track] = [t for ts in self.associator.points.values() for t in ts]
@@ -630,10 +676,11 @@ class Backend:
 
     def _track_by_map_id(self, landmark: str) -> Track:
         for track in self._all_tracks():
-            map_id = point_id(track) if isinstance(track, PointTrack) else None
-            if isinstance(track, RunTrack):
+            if isinstance(track, PointTrack):
+                map_id = point_id(track)
+            elif isinstance(track, RunTrack):
                 map_id = f"run-{track.id}"
-            elif isinstance(track, PlaneTrack):
+            else:
                 map_id = f"panel-{track.id}"
             if map_id == landmark and track.confirmed:
                 return track
@@ -703,6 +750,11 @@ class Backend:
             stats=dict(self.stats),
         )
 
+    @property
+    def busy_s(self) -> float:
+        """Wall time spent inside the backend so far, seconds."""
+        return self._busy_s
+
 
 class _Estimate:
     """The backend's estimate as :class:`landmarks.map.MapEstimate` needs it."""
@@ -727,8 +779,14 @@ class _Estimate:
         return self.backend._value(track.key).matrix(), np.vstack(samples)
 
     def plane(self, track: PlaneTrack) -> tuple[np.ndarray, float, np.ndarray | None]:
-        value = self.backend._value(track.key)
-        return value.normal().point3(), float(value.distance()), self._marginal(track.key)
+        normal, distance = factors.plane_parts(self.backend._value(track.key))
+        return normal, distance, self._marginal(track.key)
+
+
+def _subtype(observation: PointObservation) -> str | None:
+    """The class subtype that must agree for two point observations to be one landmark."""
+    value = observation.attributes.get("defect_type")
+    return None if value is None else str(value)
 
 
 def _resample(
@@ -746,23 +804,32 @@ def _resample(
 
 @dataclass
 class _DeadReckoningStream:
-    """nav_msgs/Odometry poses -> Odometry increments (covariance from the twist, see sim)."""
+    """nav_msgs/Odometry poses -> Odometry increments.
+
+    The relative covariance between consecutive messages is ``twist.covariance * dt**2`` in
+    the body frame of the first (the simulator's convention, see sim/navigation.py), reordered
+    from ROS (translation first) to GTSAM (rotation first); the config's random-walk densities
+    stand in when the message carries no usable covariance.
+    """
 
     config: BackendConfig
     last: tuple[int, np.ndarray] | None = None
 
-    def increment(self, stamp_ns: int, world_T_body: np.ndarray, twist_cov: np.ndarray) -> Odometry | None:
+    def increment(
+        self, stamp_ns: int, world_T_body: np.ndarray, twist_cov: np.ndarray
+    ) -> Odometry | None:
+        """The increment from the previous message to this one (None for the first)."""
         previous, self.last = self.last, (stamp_ns, world_T_body)
         if previous is None or stamp_ns <= previous[0]:
             return None
         dt = (stamp_ns - previous[0]) * 1e-9
-        # ROS order (x y z, rx ry rz) -> GTSAM tangent order (rx ry rz, x y z).
         order = [3, 4, 5, 0, 1, 2]
         covariance = twist_cov[np.ix_(order, order)] * dt**2
         if not np.all(np.isfinite(covariance)) or np.linalg.eigvalsh(covariance).min() <= 0.0:
             dr = self.config.dead_reckoning
             covariance = np.diag(
-                [dr.rotation_sigma_per_sqrt_s**2 * dt] * 3 + [dr.translation_sigma_per_sqrt_s**2 * dt] * 3
+                [dr.rotation_sigma_per_sqrt_s**2 * dt] * 3
+                + [dr.translation_sigma_per_sqrt_s**2 * dt] * 3
             )
         delta = np.linalg.inv(previous[1]) @ world_T_body
         return Odometry(previous[0], stamp_ns, delta, covariance)
@@ -798,7 +865,9 @@ def _observation_topics(mission: Mission, config: InfraslamConfig, frontends: st
     if frontends == "oracle":
         prefix = config.mission.topics.oracle_prefix.rstrip("/") + "/"
         topics = [
-            t.name for t in mission.topics() if t.name.startswith(prefix) and t.msgtype == ORACLE_MSGTYPE
+            t.name
+            for t in mission.topics()
+            if t.name.startswith(prefix) and t.msgtype == ORACLE_MSGTYPE
         ]
         if not topics:
             raise MissionError(
@@ -807,9 +876,9 @@ def _observation_topics(mission: Mission, config: InfraslamConfig, frontends: st
             )
         return topics
     raise MissionError(
-        f"{mission.path}: --frontends sensors: no sensor frontend is wired into the backend yet "
-        "(frontends/stereo.py and frontends/sonar.py expose no common per-message interface); "
-        "use --frontends oracle"
+        f"{mission.path}: --frontends sensors is not available: no sensor frontend is wired "
+        "into the backend yet (frontends/stereo.py and frontends/sonar.py have no common "
+        "per-message interface the backend can call); use --frontends oracle"
     )
 
 
@@ -832,75 +901,132 @@ def run_mission(
     out = Path(run_dir) if run_dir is not None else create_run_folder(config.output.root, name)
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_text(out / "config.yaml", dump_config(config))
-    topics = config.mission.topics
-    backend: Backend | None = None
-    ground_truth: list[tuple[int, np.ndarray]] = []
-    waiting: list[LandmarkObservation] = []
-    result: BackendResult | None = None
+    state = MissionState(config)
     try:
-        with Mission(mission_path) as mission:
-            observation_topics = _observation_topics(mission, config, frontends)
-            if not mission.has_topic(topics.odometry):
-                raise MissionError(f"{mission_path}: odometry topic {topics.odometry!r} not found")
-            optional = [t for t in (topics.imu, topics.depth, topics.ground_truth) if mission.has_topic(t)]
-            wanted = [topics.odometry, *optional, *observation_topics]
-            counts = {t.name: t.count for t in mission.topics()}
-            start_ns = min(t.first_ns for t in mission.topics() if t.first_ns is not None)
-            start = start_ns + int(config.mission.start_offset_s * 1e9)
-            stop = start + int(config.mission.duration_s * 1e9) if config.mission.duration_s else None
-            dead_reckoning = _DeadReckoningStream(config.backend)
-            messages = mission.messages(wanted, start_ns=start, stop_ns=stop)
-            for item in tqdm(messages, total=sum(counts[t] for t in wanted), unit="msg",
-                             desc="backend", disable=not progress):
-                message = item.message
-                if item.topic in observation_topics:
-                    waiting.extend(decode_oracle(message))
-                    continue
-                stamp_ns = stamp_to_ns(message.header.stamp)
-                if item.topic == topics.ground_truth:
-                    ground_truth.append((stamp_ns, pose_to_matrix(message.pose.pose)))
-                elif item.topic == topics.odometry:
-                    pose = pose_to_matrix(message.pose.pose)
-                    twist_cov = np.asarray(message.twist.covariance, dtype=float).reshape(6, 6)
-                    if backend is None:
-                        backend = Backend(config.backend, config.rig.base_T, world_T_body0=pose)
-                    increment = dead_reckoning.increment(stamp_ns, pose, twist_cov)
-                    if increment is not None:
-                        backend.add_odometry(increment)
-                elif item.topic == topics.imu and backend is not None:
-                    attitude = _attitude(message, stamp_ns)
-                    if attitude is not None:
-                        backend.add_absolute(attitude)
-                elif item.topic == topics.depth and backend is not None:
-                    backend.add_absolute(_depth(message, stamp_ns))
-                if backend is not None and waiting:
-                    for observation in waiting:
-                        backend.add_observation(observation)
-                    waiting = []
-        if backend is None:
-            raise MissionError(f"{mission_path}: no messages on the odometry topic {topics.odometry!r}")
-        result = backend.finish()
+        for item in mission_inputs(mission_path, config, frontends, progress):
+            state.apply(item)
+        if state.backend is None:
+            raise MissionError(
+                f"{mission_path}: no messages on the odometry topic "
+                f"{config.mission.topics.odometry!r}"
+            )
+        state.result = state.backend.finish()
     except BaseException as error:
         failure = {"complete": False, "error": f"{type(error).__name__}: {error}"}
         try:
-            metrics = _write_outputs(out, mission_path, config, backend, result, ground_truth)
+            metrics = _write_outputs(out, mission_path, config, state)
         except Exception as secondary:  # keep the first error; say why the rest is missing
             metrics = {"outputs_error": f"{type(secondary).__name__}: {secondary}"}
         atomic_write_json(out / "metrics.json", {**metrics, **failure})
         raise
-    metrics = _write_outputs(out, mission_path, config, backend, result, ground_truth)
-    return MissionRun(out, result, metrics)
+    return MissionRun(out, state.result, _write_outputs(out, mission_path, config, state))
+
+
+@dataclass(frozen=True)
+class MissionInput:
+    """One typed input decoded from a recording, in time order.
+
+    ``kind`` is ``start`` (value: the first DR pose, 4x4, which anchors the map frame),
+    ``odometry`` (an :class:`Odometry` increment), ``absolute`` (depth or attitude),
+    ``observation`` (a landmark observation) or ``ground_truth`` (a true pose, 4x4).
+    """
+
+    kind: Literal["start", "odometry", "absolute", "observation", "ground_truth"]
+    stamp_ns: int
+    value: Any
+
+
+def mission_inputs(
+    mission_path: str | Path,
+    config: InfraslamConfig,
+    frontends: str = "oracle",
+    progress: bool = True,
+) -> Iterator[MissionInput]:
+    """Decode a recording into backend inputs, in time order (tqdm progress)."""
+    topics = config.mission.topics
+    dead_reckoning = _DeadReckoningStream(config.backend)
+    started = False
+    waiting: list[LandmarkObservation] = []  # observations before the first odometry
+    with Mission(mission_path) as mission:
+        observation_topics = _observation_topics(mission, config, frontends)
+        if not mission.has_topic(topics.odometry):
+            raise MissionError(f"{mission_path}: odometry topic {topics.odometry!r} not found")
+        optional = [
+            t for t in (topics.imu, topics.depth, topics.ground_truth) if mission.has_topic(t)
+        ]
+        wanted = [topics.odometry, *optional, *observation_topics]
+        infos = mission.topics()
+        counts = {t.name: t.count for t in infos}
+        first_ns = min(t.first_ns for t in infos if t.first_ns is not None)
+        start = first_ns + int(config.mission.start_offset_s * 1e9)
+        stop = start + int(config.mission.duration_s * 1e9) if config.mission.duration_s else None
+        messages = mission.messages(wanted, start_ns=start, stop_ns=stop)
+        total = sum(counts[t] for t in wanted)
+        for item in tqdm(messages, total=total, unit="msg", desc="backend", disable=not progress):
+            message = item.message
+            if item.topic in observation_topics:
+                waiting.extend(decode_oracle(message))
+            else:
+                stamp_ns = stamp_to_ns(message.header.stamp)
+                if item.topic == topics.odometry and not started:
+                    started = True
+                    yield MissionInput("start", stamp_ns, pose_to_matrix(message.pose.pose))
+                yield from _navigation_inputs(item.topic, message, stamp_ns, topics, dead_reckoning)
+            if started and waiting:
+                for observation in waiting:
+                    yield MissionInput("observation", observation.stamp_ns, observation)
+                waiting = []
+
+
+def _navigation_inputs(
+    topic: str, message: Any, stamp_ns: int, topics: Any, dead_reckoning: _DeadReckoningStream
+) -> Iterator[MissionInput]:
+    if topic == topics.ground_truth:
+        yield MissionInput("ground_truth", stamp_ns, pose_to_matrix(message.pose.pose))
+    elif topic == topics.odometry:
+        pose = pose_to_matrix(message.pose.pose)
+        twist_cov = np.asarray(message.twist.covariance, dtype=float).reshape(6, 6)
+        increment = dead_reckoning.increment(stamp_ns, pose, twist_cov)
+        if increment is not None:
+            yield MissionInput("odometry", stamp_ns, increment)
+    elif topic == topics.imu:
+        attitude = _attitude(message, stamp_ns)
+        if attitude is not None:
+            yield MissionInput("absolute", stamp_ns, attitude)
+    elif topic == topics.depth:
+        yield MissionInput("absolute", stamp_ns, _depth(message, stamp_ns))
+
+
+@dataclass
+class MissionState:
+    """What a mission run has built so far (kept when it fails midway)."""
+
+    config: InfraslamConfig
+    backend: Backend | None = None
+    result: BackendResult | None = None
+    ground_truth: list[tuple[int, np.ndarray]] = field(default_factory=list)
+
+    def apply(self, item: MissionInput) -> None:
+        """Feed one input to the backend (made at the ``start`` input)."""
+        if item.kind == "start":
+            self.backend = Backend(self.config.backend, self.config.rig.base_T, item.value)
+        elif item.kind == "ground_truth":
+            self.ground_truth.append((item.stamp_ns, item.value))
+        elif self.backend is None:
+            raise MissionError("mission inputs: the stream must begin with its start pose")
+        elif item.kind == "odometry":
+            self.backend.add_odometry(item.value)
+        elif item.kind == "absolute":
+            self.backend.add_absolute(item.value)
+        else:
+            self.backend.add_observation(item.value)
 
 
 def _write_outputs(
-    out: Path,
-    mission_path: Path,
-    config: InfraslamConfig,
-    backend: Backend | None,
-    result: BackendResult | None,
-    ground_truth: list[tuple[int, np.ndarray]],
+    out: Path, mission_path: Path, config: InfraslamConfig, state: MissionState
 ) -> dict[str, Any]:
     """Write trajectories, map and metrics for what exists; returns the metrics."""
+    backend, result = state.backend, state.result
     metrics: dict[str, Any] = {"complete": result is not None, "mission": str(mission_path)}
     if backend is None:
         atomic_write_json(out / "metrics.json", metrics)
@@ -912,24 +1038,24 @@ def _write_outputs(
     atomic_write_text(out / "trajectory_dr.tum", format_tum(dr))
     atomic_write_json(out / "map.json", estimated_map.to_json())
     gt = None
-    if ground_truth:
-        ground_truth.sort(key=lambda pair: pair[0])
-        gt = Trajectory(np.array([s for s, _ in ground_truth]), np.array([p for _, p in ground_truth]))
+    if state.ground_truth:
+        pairs = sorted(state.ground_truth, key=lambda pair: pair[0])
+        gt = Trajectory(np.array([s for s, _ in pairs]), np.array([p for _, p in pairs]))
         atomic_write_text(out / "trajectory_gt.tum", format_tum(gt))
-    metrics.update(
-        evaluate_run(slam, dr, gt, estimated_map, mission_path.parent / "ground_truth" / "map.json",
-                     config.evaluation)
-    )
+    gt_map = mission_path.parent / "ground_truth" / "map.json"
+    metrics.update(evaluate_run(slam, dr, gt, estimated_map, gt_map, config.evaluation))
     update_ms = np.asarray(backend.graph.update_ms)
     metrics["runtime"] = {
         "isam2_update_ms_median": float(np.median(update_ms)) if update_ms.size else None,
         "isam2_update_ms_p99": float(np.percentile(update_ms, 99)) if update_ms.size else None,
-        "backend_s": result.backend_s if result is not None else backend._busy_s,
+        "backend_s": backend.busy_s,
     }
     if result is not None:
         gap = (result.isam2_cost - result.batch_cost) / max(result.batch_cost, 1e-12)
         metrics["backend"] = {
-            **result.stats, "isam2_cost": result.isam2_cost, "batch_cost": result.batch_cost,
+            **result.stats,
+            "isam2_cost": result.isam2_cost,
+            "batch_cost": result.batch_cost,
             "isam2_batch_cost_gap": gap,
         }
     atomic_write_json(out / "metrics.json", metrics)
@@ -944,13 +1070,28 @@ def evaluate_run(
     gt_map_path: Path,
     config: EvaluationConfig,
 ) -> dict[str, Any]:
-    """Trajectory metrics (SLAM and DR against GT) and map metrics (against the GT map)."""
+    """Trajectory metrics (SLAM and DR against GT) and map metrics (against the GT map).
+
+    The map is compared after the SLAM trajectory's alignment to the ground truth (the same
+    gauge: a constant heading bias of the compass is unobservable without an absolute
+    reference), and the metrics say so in ``map_alignment``.
+    """
     metrics: dict[str, Any] = {}
+    ref_T_est, scale = np.eye(4), 1.0
     if gt is not None and len(slam) >= 3:
         metrics["trajectory"] = {}
         for name, estimate in (("slam", slam), ("dr", dr)):
-            result = evaluate_trajectory(gt, estimate, config).to_json()
-            metrics["trajectory"][name] = {"ate_rmse_m": result["ate"]["rmse"], **result}
+            result = evaluate_trajectory(gt, estimate, config)
+            metrics["trajectory"][name] = {"ate_rmse_m": result.ate.rmse, **result.to_json()}
+            if name == "slam":
+                ref_T_est, scale = result.alignment.rigid, result.alignment.scale
     if gt_map_path.is_file():
-        metrics.update(evaluate_map(estimated_map, LandmarkMap.load(gt_map_path), config))
+        aligned = transform_map(estimated_map, ref_T_est, scale)
+        metrics.update(evaluate_map(aligned, LandmarkMap.load(gt_map_path), config))
+        aligned_by = "trajectory.slam" if "trajectory" in metrics else "none"
+        metrics["map_alignment"] = {
+            "from": aligned_by,
+            "ref_T_est": ref_T_est.tolist(),
+            "scale": scale,
+        }
     return metrics

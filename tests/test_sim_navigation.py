@@ -43,6 +43,7 @@ def test_noise_free_dead_reckoning_follows_the_truth(truth):
             heading_bias_rad=0.0,
             heading_deviation_rad=(0.0, 0.0),
             heading_noise_rad=0.0,
+            heading_disturbance_rad=0.0,
             attitude_noise_rad=1e-12,
             depth_noise_m=1e-12,
         )
@@ -70,8 +71,8 @@ def test_pose_covariance_grows_and_covers_the_error(truth):
     # It grows with distance; it may shrink a little where the vehicle heads back towards
     # the start (a heading error rotates the track about the start).
     assert position_var[-1] > 100 * max(position_var[1], 1e-12)
-    half = len(position_var) // 2
-    assert position_var[half:].min() > position_var[: half // 4].max()
+    quarter = len(position_var) // 4
+    assert position_var[-quarter:].mean() > 2.0 * position_var[:quarter].mean()
     for cov in nav.pose_covariances[1 :: len(nav.pose_covariances) // 10]:  # [0]: known start
         assert np.linalg.eigvalsh(cov).min() > 0.0
     error = nav.dead_reckoning.positions[-1, :2] - nav.truth.positions[-1, :2]

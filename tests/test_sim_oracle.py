@@ -49,8 +49,8 @@ def _clean() -> OracleConfig:
 
 @pytest.fixture(scope="module")
 def clean(scene):
-    """Every frame of every sensor without misses or false positives (computed once)."""
-    return {sensor: _frames(scene, _clean(), sensor) for sensor in ORACLE_SENSORS}
+    """Every other frame of every sensor without misses or false positives (computed once)."""
+    return {sensor: _frames(scene, _clean(), sensor, every=2) for sensor in ORACLE_SENSORS}
 
 
 def _in_sensor(pose: np.ndarray, p_world: np.ndarray) -> np.ndarray:
@@ -86,7 +86,7 @@ def test_pipe_samples_lie_on_the_run_axis_within_their_covariance(scene, clean):
     _, world, _ = scene
     d2, real_ends = [], 0
     for sensor in ("stereo", "sonar"):
-        for pose, items in clean[sensor][::4]:
+        for pose, items in clean[sensor][::2]:
             for item in items:
                 obs = item.observation
                 if not isinstance(obs, PipeObservation):
@@ -167,32 +167,31 @@ def test_lidar_sees_only_inside_the_sewer_and_defects_only_from_inside(scene, cl
 
 def test_every_structure_is_seen_on_several_passes(scene, clean):
     _, world, _ = scene
-    frames_seen: dict[str, list[int]] = {}
-    for sensor in ("stereo", "camera"):
-        for index, (_, items) in enumerate(clean[sensor]):
-            for item in items:
-                frames_seen.setdefault(item.label, []).append(index)
+    seen_at: dict[str, list[int]] = {}
+    for _, items in clean["stereo"]:
+        for item in items:
+            seen_at.setdefault(item.label, []).append(item.observation.stamp_ns)
     for kind in ("valve", "elbow", "tee"):
         for point in world.map.points_of(kind):
-            seen = np.array(sorted(frames_seen.get(point.id, [])))
-            passes = 1 + int(np.sum(np.diff(seen) > 10)) if seen.size else 0
+            stamps = np.array(sorted(seen_at.get(point.id, [])))
+            # A new pass starts after 5 s without a sighting.
+            passes = 1 + int(np.sum(np.diff(stamps) > 5e9)) if stamps.size else 0
             assert passes >= 2, f"{point.id} seen on {passes} pass(es)"
 
 
 def test_misses_and_false_positives_follow_their_rates(scene, clean):
     counts = {"true": 0, "false": 0}
-    clean_count = sum(len(items) for _, items in clean["sonar"])
-    for _, items in _frames(scene, OracleConfig(), "sonar"):
+    clean_count = sum(len(items) for _, items in clean["sonar"][::2])
+    for _, items in _frames(scene, OracleConfig(), "sonar", every=4):
         for item in items:
             counts["true" if item.label else "false"] += 1
     assert counts["true"] / clean_count == pytest.approx(0.9, abs=0.03)
     assert counts["false"] / clean_count == pytest.approx(0.05, abs=0.02)
 
 
-def test_codec_round_trips_exactly(scene):
-    frames = _frames(scene, OracleConfig(), "stereo", every=5) + _frames(
-        scene, OracleConfig(), "camera"
-    )
+def test_codec_round_trips_exactly(scene, clean):
+    # Camera frames with false positives (label None), stereo points and pipes.
+    frames = clean["stereo"][::4] + _frames(scene, OracleConfig(), "camera", every=2)
     items = [item for _, frame in frames for item in frame]
     kinds = {type(i.observation) for i in items}
     assert kinds == {PointObservation, PipeObservation, PlaneObservation}

@@ -7,6 +7,7 @@ import json
 
 import numpy as np
 import pytest
+from conftest import real_data
 
 from frontends.observations import PipeEnd, PointKind
 from landmarks.types import LandmarkMap, PipeRun
@@ -113,11 +114,40 @@ def test_stereo_labels_lie_on_the_pipe_and_the_seabed():
     )
 
 
-def test_sonar_shows_the_pipe_return_and_its_shadow():
+def test_stereo_cloud_resembles_the_real_uib_clouds():
+    import open3d as o3d
+
+    folder = real_data("stereo_uib/pointclouds")
+    counts, depths, colours = [], [], []
+    for index in range(0, 25, 3):
+        real = o3d.io.read_point_cloud(str(folder / f"{index}.pcd"))
+        counts.append(len(real.points))
+        depths.append(np.median(np.asarray(real.points)[:, 2]))
+        colours.append(np.median(np.asarray(real.colors), axis=0))
+    gt_map, seabed = _flat_world()
+    cfg = _config("stereo")
+    suite = SensorSuite(gt_map, seabed, cfg, np.random.default_rng(8))
+    camera_below_base = -cfg.rig.base_T("stereo")[2, 3]
+    height = float(np.median(depths))
+    world_T_body = _pose(PIPE_X - 0.3, 0.0, SEABED_Z + height + camera_below_base, yaw=np.pi / 2)
+    cloud = pointcloud2_to_array(_by_topic(suite.render(world_T_body, 0))["/stereo/points"])
+    # As many points as the real keyframe clouds, and the same grey (white-balanced) colour.
+    assert 0.5 < len(cloud) / np.median(counts) < 2.0
+    rgb = cloud["rgb"].view("<u4")
+    simulated = (
+        np.median(np.column_stack([(rgb >> 16) & 255, (rgb >> 8) & 255, rgb & 255]), 0) / 255
+    )
+    real_colour = np.median(colours, axis=0)
+    np.testing.assert_allclose(simulated, real_colour, atol=0.08)
+
+
+@pytest.mark.parametrize("model", ["gemini_720is", "oculus_m750d_1200khz"])
+def test_sonar_shows_the_pipe_return_and_its_shadow(model):
     gt_map, seabed = _flat_world()
     cfg = _config("sonar")
+    cfg.sim.sensors.sonar.model = model
     suite = SensorSuite(gt_map, seabed, cfg, np.random.default_rng(3))
-    world_T_body = _pose(0.0, 0.0, SEABED_Z + 2.0)
+    world_T_body = _pose(-1.0, 0.0, SEABED_Z + 2.0)
     messages = _by_topic(suite.render(world_T_body, 0))
     fan = sonar_image_to_fan(messages[cfg.mission.topics.sonar_image])
     labels = image_to_array(messages["/sim/labels/sonar"])

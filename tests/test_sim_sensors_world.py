@@ -96,11 +96,12 @@ def test_net_has_twine_on_the_grid_and_open_holes(world):
     assert through.label[0] != LabelClass.NET
     on_twine = sim_world.scene.cast(start + 0.5 * cell * v, -n[None])
     assert on_twine.label[0] == LabelClass.NET and on_twine.instance[0] == 1
-    # Across a hole: no twine at all within 0.6 of its radius.
+    # Across a hole: no twine within half its radius (pieces are cut by their middle, so a
+    # ragged end may reach in by half a cell).
     for point in layout.map.points_of(PointKind.HOLE):
         radius = point.attributes["diameter_m"] / 2
-        offsets = np.random.default_rng(2).uniform(-0.6, 0.6, (50, 2)) * radius
-        offsets = offsets[np.hypot(*offsets.T) < 0.6 * radius]
+        offsets = np.random.default_rng(2).uniform(-0.5, 0.5, (50, 2)) * radius
+        offsets = offsets[np.hypot(*offsets.T) < 0.5 * radius]
         origins = point.p_world + offsets[:, :1] * u + offsets[:, 1:] * v + 0.5 * n
         hits = sim_world.scene.cast(origins, np.tile(-n, (len(origins), 1)))
         assert not np.any(hits.label == LabelClass.NET), point.id

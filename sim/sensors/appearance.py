@@ -7,11 +7,12 @@ from __future__ import annotations
 import numpy as np
 
 from sim.sensors.labels import LabelClass
+from sim.sensors.vectors import rotate
 
 # Linear RGB albedo, 0-1: yellow PE/PVC pipes and fittings as in seed 000's pool and sea
 # trials, grey valve bodies, sand and rock seabed, dark net twine (seed 003), concrete sewer.
 ALBEDO = np.zeros((len(LabelClass), 3))
-ALBEDO[LabelClass.SEABED] = (0.72, 0.66, 0.50)
+ALBEDO[LabelClass.SEABED] = (0.62, 0.60, 0.54)
 ALBEDO[LabelClass.ROCK] = (0.42, 0.40, 0.36)
 ALBEDO[LabelClass.PIPE] = (0.95, 0.72, 0.08)
 ALBEDO[LabelClass.VALVE] = (0.55, 0.56, 0.58)
@@ -64,8 +65,9 @@ def pattern(points: np.ndarray, wavelength_m: float) -> np.ndarray:
     """
     k = np.float32(2.0 * np.pi / wavelength_m)
     directions = (_WAVES * (k * _OCTAVES)[:, None]).astype(np.float32)
-    phase = np.asarray(points, np.float32) @ directions.T + _PHASES
-    return (np.sin(phase) @ (1.0 / _OCTAVES)) * _NORM / np.float32(np.sqrt(_N_WAVES))
+    phase = rotate(np.asarray(points, np.float32), directions) + _PHASES
+    weights = (1.0 / _OCTAVES)[None] * (_NORM / np.float32(np.sqrt(_N_WAVES)))
+    return rotate(np.sin(phase), weights)[:, 0]
 
 
 def surface_colour(points: np.ndarray, label: np.ndarray) -> np.ndarray:

@@ -9,6 +9,7 @@ from typing import Any
 
 import numpy as np
 
+from sim.sensors.vectors import rotate
 from sim.sensors.world import SimWorld
 from slam.mission import array_to_pointcloud2
 
@@ -67,4 +68,4 @@ def label_cloud(
 
 def transform_points(transform: np.ndarray, points: np.ndarray) -> np.ndarray:
     """Apply a 4x4 transform to points (N, 3)."""
-    return points @ transform[:3, :3].T + transform[:3, 3]
+    return rotate(points, transform[:3, :3]) + transform[:3, 3]

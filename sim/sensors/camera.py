@@ -30,6 +30,7 @@ from sim.sensors.base import IMAGE, Rendered, SimSensor
 from sim.sensors.config import CameraConfig, WaterOpticsConfig
 from sim.sensors.labels import LABEL_TOPIC_PREFIX, LabelClass
 from sim.sensors.optics import lit_radiance, to_srgb8, veil
+from sim.sensors.vectors import rotate
 from sim.sensors.world import SimWorld
 from sim.sensors.world_net import hole_tables, panel_frame, panel_holes, twine_coverage
 from slam.mission import array_to_image, header, typestore
@@ -42,6 +43,9 @@ HOLE_OUTLINE_POINTS = 32
 BACKGROUND_STRIDE = 4  # the scene behind the net is ray-cast every n-th pixel
 NET_PASSES = 3  # a background ray continues through at most this many twines
 NET_STEP_M = 1e-3  # restart a ray this far past the twine it met
+# A pixel is labelled twine when twine covers more than this fraction of it (a 2.5 mm twine
+# still covers a third of a pixel at 4 m).
+NET_MASK_COVERAGE = 0.25
 
 
 class CameraSensor(SimSensor):
@@ -124,7 +128,7 @@ class CameraSensor(SimSensor):
         if not self._panel_in_view(world_T_sensor):
             return None
         rotation, origin = world_T_sensor[:3, :3], world_T_sensor[:3, 3]
-        directions_world = self.rays @ rotation.T.astype(np.float32)
+        directions_world = rotate(self.rays, rotation.astype(np.float32))
         linear, t_background = self._background(world_T_sensor)
         mask = np.zeros(len(self.rays), np.uint8)
         net = self.layout.net
@@ -151,7 +155,7 @@ class CameraSensor(SimSensor):
             coverage = np.where(in_front, coverage, 0.0).astype(np.float32)
             twine = self._twine_radiance(panel, world_T_sensor, t_net)
             linear += coverage[:, None] * (twine - linear)
-            mask[coverage > 0.5] = LabelClass.NET
+            mask[coverage > NET_MASK_COVERAGE] = LabelClass.NET
             # Hole pixels: the whole outline, ragged twine ends included.
             mask[in_front & (in_hole >= 0)] = LabelClass.HOLE
         linear *= self.vignette
@@ -177,7 +181,8 @@ class CameraSensor(SimSensor):
             ),
         ]
         preview = {"image": rgb8, "mask": mask, "holes": holes_json}
-        return Rendered(messages, preview, float(len(holes_json)))
+        # The preview keeps the frame where holes fill most of the image (close, centred).
+        return Rendered(messages, preview, float(np.mean(mask == LabelClass.HOLE)))
 
     def _coarse(self, values: np.ndarray) -> np.ndarray:
         """The coarse-grid samples of a full-resolution per-pixel array."""
@@ -203,7 +208,9 @@ class CameraSensor(SimSensor):
         p_sensor = self.coarse_rays * t[:, None]
         normal = rotation.T @ panel_frame(panel)[3]
         normal = normal if normal[2] < 0.0 else -normal  # facing the camera
-        albedo = surface_colour(p_sensor @ rotation.T + origin, np.full(len(t), LabelClass.NET))
+        albedo = surface_colour(
+            rotate(p_sensor, rotation) + origin, np.full(len(t), LabelClass.NET)
+        )
         radiance = lit_radiance(
             albedo,
             p_sensor,
@@ -220,7 +227,7 @@ class CameraSensor(SimSensor):
         cfg = self.cfg
         rotation, origin = world_T_sensor[:3, :3], world_T_sensor[:3, 3]
         rays = self.coarse_rays
-        directions = rays @ rotation.T
+        directions = rotate(rays, rotation)
         hits = self.world.scene.cast(origin, directions)
         travelled = np.zeros(len(rays))
         for _ in range(NET_PASSES):
@@ -240,7 +247,7 @@ class CameraSensor(SimSensor):
         linear[hit] = lit_radiance(
             albedo,
             rays[hit] * t[hit, None],
-            hits.normals[hit] @ rotation,
+            rotate(hits.normals[hit], rotation.T),
             np.asarray(cfg.lamp_position_m),
             self.water,
         )

@@ -1,8 +1,9 @@
 """Configuration of the simulated sensors (section ``sim.sensors``).
 
-Every parameter cites where its default comes from: a seed paper in ``../seeds`` (000 stereo
-pipes and valves, 001 / 004 forward-looking sonar, 002 in-pipe LiDAR, 003 net camera) or a
-sensor datasheet. Angles are radians (the description gives degrees).
+A default that comes from a source names it: a seed paper in ``../seeds`` (000 stereo pipes
+and valves, 001 / 004 forward-looking sonar, 002 in-pipe LiDAR, 003 net camera) or a sensor
+datasheet; the others are modelling choices, tuned so the previews look like the real data.
+Angles are radians (the description gives degrees).
 """
 
 from __future__ import annotations
@@ -77,6 +78,9 @@ class StereoConfig(_Section):
         (0.0, -0.35, 0.05),
         description="vehicle lamp in the left-camera optical frame, m; points in its shadow are "
         "too dark to match",
+    )
+    exposure: float = Field(
+        0.2, gt=0.0, description="camera exposure gain (after white balance) of the cloud colours"
     )
     min_points: int = Field(
         500, ge=0, description="fewer valid points than this: no cloud is published (no seabed)"

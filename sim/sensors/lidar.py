@@ -21,6 +21,7 @@ from sim.sensors.appearance import ALBEDO
 from sim.sensors.base import POINTCLOUD2, Rendered, SimSensor, label_cloud
 from sim.sensors.config import LidarConfig
 from sim.sensors.labels import LABEL_TOPIC_PREFIX, LabelClass
+from sim.sensors.vectors import rotate
 from sim.sensors.world import SimWorld
 from slam.mission import array_to_pointcloud2
 
@@ -57,7 +58,7 @@ class LidarSensor(SimSensor):
         if not self.world.inside_sewer(world_T_sensor[:3, 3]):
             return None
         rotation = world_T_sensor[:3, :3]
-        directions_world = self.directions @ rotation.T
+        directions_world = rotate(self.directions, rotation)
         hits = self.world.scene.cast(world_T_sensor[:3, 3], directions_world)
         measured = hits.t + self.rng.normal(0.0, cfg.range_noise_m, len(hits.t))
         ok = hits.hit & (measured > cfg.min_range_m) & (measured < cfg.max_range_m)

@@ -43,6 +43,15 @@ def veil(distance_m: np.ndarray, water: WaterOpticsConfig) -> np.ndarray:
     return np.asarray(water.backscatter_rgb) * (1.0 - np.exp(-np.outer(distance_m, c)))
 
 
+def white_balanced(linear: np.ndarray, water: WaterOpticsConfig, exposure: float) -> np.ndarray:
+    """Radiance (N, 3) after a camera's fixed white balance, set to neutralise the water along
+    the lamp-to-seabed-and-back path at the lamp's reference distance, and its ``exposure``
+    gain (seed 000's clouds are grey, not green)."""
+    c = np.asarray(water.attenuation_rgb_per_m)
+    gains = np.exp(c * 2.0 * LAMP_REFERENCE_M)
+    return linear * (exposure * gains / gains[1])
+
+
 def to_srgb8(linear: np.ndarray) -> np.ndarray:
     """Linear RGB in [0, 1] to 8-bit sRGB."""
     x = np.clip(linear, 0.0, 1.0)

@@ -30,6 +30,7 @@ from sim.sensors.appearance import FALLOFF, REFLECTIVITY
 from sim.sensors.base import IMAGE, Rendered, SimSensor
 from sim.sensors.config import SonarConfig
 from sim.sensors.labels import LABEL_TOPIC_PREFIX, LabelClass
+from sim.sensors.vectors import rotate
 from sim.sensors.world import SimWorld
 from slam.mission import SonarFan, array_to_image, fan_to_sonar_image
 
@@ -38,8 +39,8 @@ SONAR_IMAGE = "marine_acoustic_msgs/msg/ProjectedSonarImage"
 
 @dataclass(frozen=True)
 class FanGeometry:
-    """A sonar head's fan: beams, apertures (rad), centre frequency (Hz) and the -3 dB
-    horizontal beam width (rad)."""
+    """A sonar head's fan: beams, apertures (rad), centre frequency (Hz) and the horizontal
+    beam width (rad, taken as the receive main lobe's half width to its first null)."""
 
     beams: int
     horizontal_rad: float
@@ -116,7 +117,7 @@ class SonarSensor(SimSensor):
             return None
         directions_sensor = self._ray_directions()
         rotation = world_T_sensor[:3, :3]
-        directions_world = directions_sensor @ rotation.T
+        directions_world = rotate(directions_sensor, rotation)
         hits = self.world.scene.cast(world_T_sensor[:3, 3], directions_world)
         n_beams, n_bins = len(self.cast_azimuths), len(self.ranges)
         cos_inc = np.clip(-np.einsum("ij,ij->i", hits.normals, directions_world), 1e-3, 1.0)
@@ -141,12 +142,12 @@ class SonarSensor(SimSensor):
         )
         # Energy per bin: each footprint spreads its strength evenly over its bins.
         density = strength / np.maximum(last - first, 1)
-        echo = _spread(beam, first, last, density, n_beams, n_bins)
-        classes = np.unique(label)
-        per_class = np.zeros((len(classes), n_beams, n_bins), np.float32)
-        for k, c in enumerate(classes):
-            of = label == c
-            per_class[k] = _spread(beam[of], first[of], last[of], density[of], n_beams, n_bins)
+        classes, class_index = np.unique(label, return_inverse=True)
+        # One pass for every class at once: class k's beams are rows k * n_beams + beam.
+        per_class = _spread(
+            class_index * n_beams + beam, first, last, density, len(classes) * n_beams, n_bins
+        ).reshape(len(classes), n_beams, n_bins)
+        echo = per_class.sum(axis=0)
         echo = convolve1d(
             convolve1d(echo, self.kernel, axis=0, mode="constant"), self.range_kernel, axis=1
         )
@@ -244,7 +245,8 @@ def _spread(
     width = n_bins + 1
     steps = np.bincount(beam * width + first, density, n_beams * width)
     steps -= np.bincount(beam * width + last, density, n_beams * width)
-    return np.cumsum(steps.reshape(n_beams, width), axis=1)[:, :n_bins].astype(np.float32)
+    summed = np.cumsum(steps.astype(np.float32).reshape(n_beams, width), axis=1)[:, :n_bins]
+    return np.maximum(summed, 0.0)  # float32 rounding may leave -1e-9 after a footprint
 
 
 def _beam_kernel(fan: FanGeometry, cfg: SonarConfig) -> np.ndarray:

@@ -5,7 +5,9 @@ is matched only if the right camera sees the same point (no occlusion shadow), t
 it (no cast shadow), its texture suffices (uniform pipes and valves fail in blobs fixed on the
 surface, as real block matching does) and ``z`` is in the working range. The measured
 disparity ``f B / z + N(0, sd)`` is quantised to the matcher's sub-pixel step and turned back
-into depth, so the depth noise is ``z^2 sd / (f B)``: it grows with range squared.
+into depth, so the depth noise is ``z^2 sd / (f B)``: it grows with range squared. Colours are
+the lamp-lit, water-attenuated surface colours after a fixed white balance (the real clouds of
+seed 000 are grey, not green).
 
 Message (``cfg.mission.topics.stereo_cloud``, frame ``stereo`` = left camera optical frame,
 like the real clouds in ``../shared/data/real/stereo_uib``): ``sensor_msgs/PointCloud2`` with
@@ -24,7 +26,8 @@ from sim.sensors.appearance import TEXTURE, pattern, surface_colour
 from sim.sensors.base import POINTCLOUD2, Rendered, SimSensor, label_cloud, transform_points
 from sim.sensors.config import StereoConfig, WaterOpticsConfig
 from sim.sensors.labels import LABEL_TOPIC_PREFIX, LabelClass
-from sim.sensors.optics import lit_radiance, to_srgb8
+from sim.sensors.optics import lit_radiance, to_srgb8, white_balanced
+from sim.sensors.vectors import rotate
 from sim.sensors.world import SimWorld
 from slam.mission import array_to_pointcloud2
 
@@ -84,7 +87,7 @@ class StereoSensor(SimSensor):
         if self.world.inside_sewer(world_T_sensor[:3, 3]):
             return None
         rotation, origin = world_T_sensor[:3, :3], world_T_sensor[:3, 3]
-        hits = self.world.scene.cast(origin, self.unit_rays @ rotation.T)
+        hits = self.world.scene.cast(origin, rotate(self.unit_rays, rotation))
         depth_all = hits.t * self.unit_rays[:, 2]
         idx = np.flatnonzero(
             hits.hit & (depth_all > cfg.min_range_m) & (depth_all < cfg.max_range_m)
@@ -117,12 +120,12 @@ class StereoSensor(SimSensor):
         idx, disparity, depth = idx[keep], disparity[keep], depth[keep]
         p_sensor = self.rays_z1[idx] * (fb / disparity)[:, None]
         true_sensor = self.rays_z1[idx] * depth[:, None]
-        normals_sensor = hits.normals[idx] @ rotation
+        normals_sensor = rotate(hits.normals[idx], rotation.T)
         albedo = surface_colour(hits.points[idx], hits.label[idx])
         radiance = lit_radiance(
             albedo, true_sensor, normals_sensor, np.asarray(cfg.light_position_m), self.water
         )
-        rgb8 = to_srgb8(radiance).astype(np.uint32)
+        rgb8 = to_srgb8(white_balanced(radiance, self.water, cfg.exposure)).astype(np.uint32)
         packed = (rgb8[:, 0] << 16) | (rgb8[:, 1] << 8) | rgb8[:, 2]
         cloud = np.zeros(len(idx), dtype=[("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("rgb", "<f4")])
         cloud["x"], cloud["y"], cloud["z"] = p_sensor.T

@@ -31,7 +31,6 @@ class SimWorld:
 
     scene: LabelledScene
     gt_map: LandmarkMap
-    seabed: Seabed
     sewer_runs: list[int]  # indices into gt_map.pipe_runs
 
     def inside_sewer(self, p_world: np.ndarray) -> bool:
@@ -129,4 +128,4 @@ def build_world(
         items = sewer_meshes(run, index, gt_map, geometry)
         for mesh, labels, instances in items:
             scene.add(mesh, labels, instances)
-    return SimWorld(scene, gt_map, seabed, sewer_runs)
+    return SimWorld(scene, gt_map, sewer_runs)

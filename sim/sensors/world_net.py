@@ -14,6 +14,7 @@ from frontends.observations import PointKind
 from landmarks.types import LandmarkMap, NetPanel
 from sim.layout import panel_axes
 from sim.sensors.meshes import Mesh
+from sim.sensors.vectors import rotate
 
 
 def panel_frame(panel: NetPanel) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -52,71 +53,41 @@ def net_panel_mesh(
     twine_m: float,
     deformation_m: float,
 ) -> Mesh:
-    """The twine grid of ``panel`` (needs ``size_m``) with ``holes`` cut out."""
+    """The twine grid of ``panel`` (needs ``size_m``) with ``holes`` cut out (the pieces
+    :func:`hole_tables` marks)."""
     if panel.size_m is None:
         raise ValueError(f"net panel {panel.id!r}: size_m is needed to build its mesh")
     width, height = panel.size_m
     centre, u, v, n = panel_frame(panel)
-    nu, nv = max(1, round(width / cell_m)), max(1, round(height / cell_m))
-    s = np.linspace(0.0, 1.0, nu + 1)
-    t = np.linspace(0.0, 1.0, nv + 1)
-    hole_uv = np.array([[(c - centre) @ u, (c - centre) @ v] for _, c, _ in holes]).reshape(-1, 2)
-    hole_r = np.array([r for _, _, r in holes])
-
-    def knots(ss: np.ndarray, tt: np.ndarray) -> np.ndarray:
-        a, b = (ss - 0.5) * width, (tt - 0.5) * height
-        w = billow(ss, tt, deformation_m)
-        return centre + a[..., None] * u + b[..., None] * v + w[..., None] * n
-
-    meshes = []
-    # Horizontal twines (along u), one per knot row, then vertical ones (along v).
-    for along, across, offset_dir in ((s, t, v), (t, s, u)):
-        grid_a, grid_b = np.meshgrid(along, across, indexing="xy")  # (lines, knots)
-        if offset_dir is v:
-            centres = knots(grid_a, grid_b)
-            mid_uv = np.stack(
-                [
-                    ((grid_a[:, :-1] + grid_a[:, 1:]) / 2 - 0.5) * width,
-                    (grid_b[:, :-1] - 0.5) * height,
-                ],
-                -1,
-            )
-        else:
-            centres = knots(grid_b, grid_a)
-            mid_uv = np.stack(
-                [
-                    (grid_b[:, :-1] - 0.5) * width,
-                    ((grid_a[:, :-1] + grid_a[:, 1:]) / 2 - 0.5) * height,
-                ],
-                -1,
-            )
-        meshes.append(_ribbons(centres, offset_dir * twine_m / 2, mid_uv, hole_uv, hole_r))
-    vertices = np.concatenate([m.vertices for m in meshes])
-    triangles = np.concatenate([meshes[0].triangles, meshes[1].triangles + len(meshes[0].vertices)])
-    return Mesh(vertices, triangles)
+    removed_h, removed_v, _ = hole_tables(panel, holes, cell_m, margin_cells=0.0)
+    nv, nu = removed_v.shape[0], removed_h.shape[1]
+    S, T = np.meshgrid(np.linspace(0.0, 1.0, nu + 1), np.linspace(0.0, 1.0, nv + 1))
+    knots = (
+        centre
+        + ((S - 0.5) * width)[..., None] * u
+        + ((T - 0.5) * height)[..., None] * v
+        + billow(S, T, deformation_m)[..., None] * n
+    )  # (rows, columns, 3)
+    # Twines along u, one per knot row; then along v, one per knot column.
+    rows = _ribbons(knots, v * twine_m / 2, ~removed_h)
+    columns = _ribbons(knots.transpose(1, 0, 2), u * twine_m / 2, ~removed_v.T)
+    return Mesh(
+        np.concatenate([rows.vertices, columns.vertices]),
+        np.concatenate([rows.triangles, columns.triangles + len(rows.vertices)]),
+    )
 
 
-def _ribbons(
-    centres: np.ndarray,
-    half_width: np.ndarray,
-    mid_uv: np.ndarray,
-    hole_uv: np.ndarray,
-    hole_r: np.ndarray,
-) -> Mesh:
-    """Flat ribbons along each row of knot ``centres`` (lines, knots, 3), minus the pieces whose
-    middle ``mid_uv`` (lines, knots - 1, 2) falls in a hole."""
+def _ribbons(centres: np.ndarray, half_width: np.ndarray, keep: np.ndarray) -> Mesh:
+    """Flat ribbons along each line of knot ``centres`` (lines, knots, 3), keeping the pieces
+    between consecutive knots where ``keep`` (lines, knots - 1) is set."""
     lines, count = centres.shape[:2]
     vertices = np.concatenate(
         [(centres - half_width).reshape(-1, 3), (centres + half_width).reshape(-1, 3)]
     )
     line, knot = np.meshgrid(np.arange(lines), np.arange(count - 1), indexing="ij")
-    a = line * count + knot
+    a = (line * count + knot)[keep]
     b = a + 1
     c, d = a + lines * count, b + lines * count
-    keep = np.ones(a.shape, bool)
-    for centre_uv, radius in zip(hole_uv, hole_r, strict=True):
-        keep &= np.linalg.norm(mid_uv - centre_uv, axis=-1) > radius
-    a, b, c, d = a[keep], b[keep], c[keep], d[keep]
     triangles = np.concatenate([np.stack([a, b, d], 1), np.stack([a, d, c], 1)])
     return Mesh(vertices, triangles.astype(np.int64))
 
@@ -177,8 +148,8 @@ def twine_coverage(
     nv, nu = hole_of_cell.shape
     step_u, step_v = width / nu, height / nv
     # Everything per ray in panel coordinates, float32 1-D arrays (the camera has 300k rays).
-    d_u, d_v, d_n = (
-        np.asarray(directions, np.float32) @ np.stack([u, v, n], 1).astype(np.float32)
+    d_u, d_v, d_n = rotate(
+        np.asarray(directions, np.float32), np.stack([u, v, n]).astype(np.float32)
     ).T
     o_u, o_v, o_n = (np.asarray(origin, float) - centre) @ np.stack([u, v, n], 1)
     facing = np.abs(d_n) > 1e-6

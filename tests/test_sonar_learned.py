@@ -1,0 +1,93 @@
+"""Learned sonar path (seed 001): deconvolution, curve fitting, and the shipped U-Net on a
+held-out simulated ping."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from frontends.config import SonarConfig
+from frontends.sonar import SonarFrontend
+from frontends.sonar_learned import (
+    DEFAULT_WEIGHTS,
+    beam_pattern,
+    quadratic_trace,
+    skeleton,
+    wiener_deconvolve,
+)
+from slam.config import InfraslamConfig
+from slam.mission import SonarFan
+
+AZIMUTHS = np.linspace(np.radians(65.0), -np.radians(65.0), 512)
+
+
+def test_wiener_deconvolution_sharpens_a_blurred_return():
+    cfg = SonarConfig()
+    pattern = beam_pattern(AZIMUTHS, cfg.psf_beam_width_rad, cfg.side_lobe_db, 33)
+    image = np.zeros((4, 512), np.float32)
+    image[:, 256] = 1.0
+    blurred = np.stack([np.convolve(row, pattern, mode="same") for row in image])
+    restored = wiener_deconvolve(blurred, AZIMUTHS, cfg)
+    assert int(np.argmax(restored[0])) == 256
+    # The return gathers back into its own beam ...
+    assert restored[0, 256] > 1.3 * blurred[0, 256]
+    # ... and the total echo is kept (the filter's gain at zero frequency is 1 / (1 + K)).
+    np.testing.assert_allclose(
+        restored.sum(axis=1), blurred.sum(axis=1) / (1.0 + cfg.wiener_noise_ratio), rtol=1e-3
+    )
+
+
+def test_skeleton_of_a_bar_is_thin_and_central():
+    mask = np.zeros((40, 200), bool)
+    mask[15:24, 20:180] = True
+    rows, cols = np.nonzero(skeleton(mask))
+    middle = (cols > 40) & (cols < 160)
+    assert np.all(np.abs(rows[middle] - 19) <= 1)
+    assert np.bincount(cols[middle]).max() <= 2
+
+
+def test_quadratic_trace_follows_a_curved_pipe():
+    rng = np.random.default_rng(3)
+    t = rng.uniform(0.0, 4.0, 400)
+    truth = np.column_stack([2.0 + t, 0.5 + 0.05 * t**2])
+    points = truth + rng.normal(0.0, 0.02, truth.shape)
+    samples, sigma = quadratic_trace(points, 0.25)
+    assert len(samples) >= 16
+    expected_y = 0.5 + 0.05 * (samples[:, 0] - 2.0) ** 2
+    assert np.abs(samples[:, 1] - expected_y).max() < 0.02
+    assert np.all(sigma > 0.0) and sigma.max() < 0.01
+
+
+@pytest.fixture(scope="module")
+def held_out_ping():
+    from frontends.sonar_dataset import generate
+
+    return generate(9777, 1, pipe_free_fraction=0.0)[0]
+
+
+@pytest.mark.skipif(not DEFAULT_WEIGHTS.is_file(), reason="no shipped sonar U-Net weights")
+def test_shipped_unet_segments_a_held_out_ping(held_out_ping):
+    from eval.detection_metrics import dice_iou
+
+    sample = held_out_ping
+    frontend = SonarFrontend(SonarConfig(detector="learned"), InfraslamConfig().rig.base_T("sonar"))
+    fan = SonarFan(sample.intensity.astype(np.float32), sample.ranges_m, sample.azimuths_rad,
+                   sample.elevation_aperture_rad)
+    detection = frontend.detect(fan, 0, 255.0, sample.altitude_m, sample.roll_rad,
+                                sample.pitch_rad)
+    assert dice_iou(detection.mask, sample.pipe_mask)["dice"] > 0.5
+    assert detection.observations
+    # Every trace lies along one of the true runs (levelled plane).
+    rotation = detection.seabed.level_R_sonar
+    for trace in detection.traces:
+        direction = trace.xy[-1] - trace.xy[0]
+        direction /= np.linalg.norm(direction)
+        best = 90.0
+        for p0, p1, _ in sample.runs_sonar:
+            a, b = (rotation @ p0)[:2], (rotation @ p1)[:2]
+            axis = (b - a) / np.linalg.norm(b - a)
+            offset = trace.xy - a
+            lateral = np.abs(offset[:, 0] * axis[1] - offset[:, 1] * axis[0])
+            if np.median(lateral) < 0.3:
+                best = min(best, np.degrees(np.arccos(min(1.0, abs(direction @ axis)))))
+        assert best < 5.0

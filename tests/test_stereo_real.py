@@ -1,0 +1,85 @@
+"""The stereo frontend on real sea clouds (UIB, yellow pipe over rocks; ``../shared``).
+
+Skips when the shared data folder is absent (a user's clone has none).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from frontends.observations import PipeObservation
+from frontends.pointcloud_io import read_cloud
+from frontends.segmentation import PIPE
+from frontends.stereo import StereoFrontend
+from frontends.uib import EDGE_FRAMES, FRAME_COUNT, PIPE_FRAMES, axis_spread, read_poses, uib_root
+
+ROOT = uib_root(Path(__file__).resolve().parents[1])
+pytestmark = pytest.mark.skipif(not ROOT.is_dir(), reason=f"real stereo data not found at {ROOT}")
+
+
+@pytest.fixture(scope="module")
+def results():
+    frontend = StereoFrontend()
+    out = {}
+    for k in range(FRAME_COUNT):
+        cloud = read_cloud(ROOT / "pointclouds" / f"{k}.pcd")
+        out[k] = (cloud, frontend.run(cloud))
+    return out
+
+
+def _pipe_instances(result) -> int:
+    return sum(1 for c in result.extraction.instance_class.values() if c == PIPE)
+
+
+def test_pcd_colours_come_through():
+    cloud = read_cloud(ROOT / "pointclouds" / "9.pcd")
+    assert len(cloud) == 20033 and cloud.rgb is not None
+    # The pale yellow pipe in a grey scene: red and green well above blue.
+    r, g, b = cloud.rgb.T
+    yellow = (r > 0.5) & (g > 0.5) & ((r + g) / 2 - b > 0.15)
+    assert 300 < yellow.sum() < 3000
+
+
+def test_one_pipe_where_visible_none_elsewhere(results):
+    for k, (_, result) in results.items():
+        pipes = [o for o in result.observations if isinstance(o, PipeObservation)]
+        if k in PIPE_FRAMES:
+            assert _pipe_instances(result) == 1, f"frame {k}"
+            assert pipes, f"frame {k}: no pipe observation"
+            for pipe in pipes:
+                # A sensible axis: on the seabed 1-2 m below the camera, pipe-sized, and
+                # running across the view rather than along the viewing direction.
+                assert np.all((pipe.axis_sensor[:, 2] > 0.8) & (pipe.axis_sensor[:, 2] < 2.5))
+                assert 0.03 < pipe.diameter_m < 0.15, f"frame {k}: {pipe.diameter_m}"
+                d = pipe.axis_sensor[-1] - pipe.axis_sensor[0]
+                assert abs(d[2]) / np.linalg.norm(d) < 0.8, f"frame {k}"
+            assert max(p.length_m for p in pipes) > 0.3, f"frame {k}"
+        elif k in EDGE_FRAMES:
+            assert _pipe_instances(result) <= 1, f"frame {k}"
+        else:
+            assert result.observations == [], f"frame {k}: {result.observations}"
+
+
+def test_axes_in_the_world_frame(results):
+    """The frames placed at their poses: report the spread of the pipe axes (the pipe over the
+    rocks is not one straight line at the scale of the dive, and the poses are visual SLAM
+    estimates), and check that frames close in time agree."""
+    poses = read_poses(ROOT / "graph_vertices.txt")
+    axes = {}
+    for k in PIPE_FRAMES:
+        pipe = max((o for o in results[k][1].observations if isinstance(o, PipeObservation)),
+                   key=lambda o: o.length_m)
+        world_T_camera = poses[k]
+        ends = pipe.axis_sensor[[0, -1]] @ world_T_camera[:3, :3].T + world_T_camera[:3, 3]
+        axes[k] = (ends[0], ends[1])
+    spread = axis_spread(axes)
+    print(f"\naxis spread over {spread.frames} frames: angle to the mean direction "
+          f"{np.round(spread.angle_to_mean_deg, 1)} deg, midpoint offsets from the common line "
+          f"{np.round(spread.offset_to_line_m, 2)} m, successive frames "
+          f"{np.round(spread.consecutive_angle_deg, 1)} deg")
+    # Frames 8, 9 and 10 are 2 and 7 s apart over the same stretch of pipe.
+    short = axis_spread({k: axes[k] for k in (8, 9, 10)})
+    assert max(short.consecutive_angle_deg) < 25.0
