@@ -102,7 +102,8 @@ def injected_wrong_association(config: InfraslamConfig, seed: int, work: Path) -
     assert state.backend is not None
     state.backend.finish()
     records = [
-        r for r in state.backend.graph.records
+        r
+        for r in state.backend.graph.records
         if r.tag is not None and r.tag[1].observation is injected
     ]
     return {
@@ -132,8 +133,11 @@ def _table(results: dict[str, Any]) -> str:
     lines = ["target                                   measured        limit"]
 
     def add(name: str, value: Any, limit: str, fmt: str = "{:.4f}") -> None:
-        text = "n/a" if value is None else (fmt.format(value) if not isinstance(value, bool)
-                                           else str(value))
+        text = (
+            "n/a"
+            if value is None
+            else (fmt.format(value) if not isinstance(value, bool) else str(value))
+        )
         lines.append(f"{name:<40} {text:<15} {limit}")
 
     add("SLAM ATE / DR ATE", acc["ate_ratio"], "<= 0.25", "{:.3f}")

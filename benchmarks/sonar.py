@@ -90,10 +90,12 @@ def evaluate(frontend: SonarFrontend, samples: list[SonarSample]) -> dict:
         detection = frontend.detect(
             _fan(sample), 0, 255.0, sample.altitude_m, sample.roll_rad, sample.pitch_rad
         )
-        if not sample.has_pipe:
+        if not sample.has_structure:
             pipe_free += 1
             pipe_free_hits += bool(detection.traces)
             continue
+        if not sample.has_pipe:
+            continue  # only the net or the sewer in view: neither pipe-free nor a pipe image
         predicted.append(detection.mask)
         truth.append(sample.pipe_mask)
         rotation = detection.seabed.level_R_sonar

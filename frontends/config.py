@@ -81,6 +81,17 @@ class StereoConfig(BaseModel):
         15.0, gt=0.0,
         description="clean-cylinder test: median angle between normals and the radial direction",
     )
+    raised_cell_m: float = Field(
+        0.05, gt=0.0, description="grid cell of the ground-depth map for raised regions, m"
+    )
+    raised_window_cells: int = Field(
+        15, ge=3,
+        description="median window of the ground depth, cells (0.75 m: over three diameters "
+        "of the largest pipe, so a pipe never fills it)",
+    )
+    raised_seeds: int = Field(
+        4, ge=0, description="largest raised regions where cylinder hypotheses are drawn, per frame"
+    )
     pair_hypotheses: int = Field(
         300, ge=0, description="point + normal pair samples of cylinder hypotheses per frame"
     )
@@ -221,12 +232,12 @@ class SonarConfig(BaseModel):
         description="RANSAC minimum inliers at Gemini 720is resolution (512 beams x 6032 bins, "
         "seed 004), scaled by the pixel count of the image",
     )
-    min_length_m: float = Field(0.8, gt=0.0, description="shortest accepted pipe segment, m")
+    min_length_m: float = Field(1.0, gt=0.0, description="shortest accepted pipe segment, m")
     max_gap_m: float = Field(
-        0.6, gt=0.0, description="largest gap between inliers along one segment, m"
+        0.4, gt=0.0, description="largest gap between inliers along one segment, m"
     )
     edge_guard_m: float = Field(
-        0.25, gt=0.0, description="returns this close in range to the seabed's leading edge "
+        0.5, gt=0.0, description="returns this close in range to the seabed's leading edge "
         "are on the edge, m",
     )
     max_front_share: float = Field(

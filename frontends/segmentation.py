@@ -22,6 +22,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy import ndimage
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
@@ -298,6 +299,31 @@ def _colour_regions(xyz: np.ndarray, rgb: np.ndarray, cfg: StereoConfig) -> list
     return _components(xyz, salient, cfg.grow_radius_m, cfg.min_pipe_points)
 
 
+def _raised_regions(xyz: np.ndarray, cfg: StereoConfig) -> list[np.ndarray]:
+    """Regions standing above the ground around them (a pipe lies on the seabed): points
+    nearer the sensor than the median depth of a window several pipe diameters wide by more
+    than the smallest pipe radius; the largest few, where cylinder hypotheses are drawn."""
+    cell = cfg.raised_cell_m
+    ij = np.floor(xyz[:, :2] / cell).astype(int)
+    ij -= ij.min(0)
+    shape = tuple(ij.max(0) + 1)
+    flat = ij[:, 0] * shape[1] + ij[:, 1]
+    order = np.argsort(flat)
+    depth = np.full(shape[0] * shape[1], np.nan)
+    starts = np.flatnonzero(np.r_[True, np.diff(flat[order]) > 0])
+    cells = flat[order][starts]
+    depth[cells] = [np.median(z) for z in np.split(xyz[order, 2], starts[1:])]
+    grid = depth.reshape(shape)
+    # Empty cells take the frame's median so the window median stays defined.
+    ground = ndimage.median_filter(np.where(np.isnan(grid), np.nanmedian(grid), grid),
+                                   size=cfg.raised_window_cells, mode="nearest")
+    height = ground.reshape(-1)[flat] - xyz[:, 2]
+    raised = np.flatnonzero(height > cfg.pipe_radius_range_m[0] + 3.0 * range_sigma(
+        xyz[:, 2], cfg))
+    regions = _components(xyz, raised, cfg.grow_radius_m, cfg.min_pipe_points)
+    return sorted(regions, key=len, reverse=True)[: cfg.raised_seeds]
+
+
 def _components(xyz: np.ndarray, idx: np.ndarray, radius: float, min_size: int) -> list[np.ndarray]:
     """Connected components (points closer than ``radius``) of ``xyz[idx]`` with >= min_size."""
     if len(idx) < min_size:
@@ -310,18 +336,22 @@ def _components(xyz: np.ndarray, idx: np.ndarray, radius: float, min_size: int) 
     return [idx[label == k] for k in np.flatnonzero(counts >= min_size)]
 
 
-def _pair_hypotheses(fitter: _CylinderFitter, rng: np.random.Generator, count: int):
-    """Cylinders (point, direction, radius) from pairs of points with crossing normals."""
+def _pair_hypotheses(
+    fitter: _CylinderFitter, rng: np.random.Generator, count: int, focus: np.ndarray
+):
+    """Cylinders (point, direction, radius) from pairs of points with crossing normals; a
+    quarter of the first points are drawn from ``focus`` (raised regions, where pipes lie),
+    a quarter from where the surface turns away from the dominant (seabed) normal, as a pipe's
+    flanks do, and the rest uniformly."""
     xyz, normals = fitter.xyz, fitter.normals
-    # Seeds where the surface turns away from the dominant (seabed) normal: a pipe's flanks do,
-    # flat ground does not. Half the seeds are uniform so a pipe on a tilted bed is not missed.
     dominant = np.median(normals, axis=0)
     dominant /= np.linalg.norm(dominant)
     turned = np.flatnonzero(normals @ dominant < np.cos(np.radians(20.0)))
     i = rng.integers(0, len(xyz), count)
-    if len(turned):
-        half = count // 2
-        i[:half] = turned[rng.integers(0, len(turned), half)]
+    quarter = count // 4
+    for part, pool in enumerate((focus, turned)):
+        if len(pool):
+            i[part * quarter:(part + 1) * quarter] = pool[rng.integers(0, len(pool), quarter)]
     # The partner lies in the tangent plane at a distance of the order of a pipe radius
     # (log-uniform over the range): across a pipe, so that the two normals differ.
     offset = rng.normal(size=(count, 3))
@@ -358,7 +388,8 @@ def find_pipes(xyz: np.ndarray, rgb: np.ndarray | None, cfg: StereoConfig) -> li
             salient[region] = True
             seeds.append((region, None))
     fitter = _CylinderFitter(pts, estimate_normals(pts, cfg.normal_knn), salient, cfg)
-    hypotheses = _pair_hypotheses(fitter, rng, cfg.pair_hypotheses)
+    raised = [i for region in _raised_regions(pts, cfg) for i in region]
+    hypotheses = _pair_hypotheses(fitter, rng, cfg.pair_hypotheses, np.asarray(raised, int))
     if hypotheses:
         # Rank on an eighth of the points, refine only the best few.
         sub = rng.choice(len(pts), max(len(pts) // 8, 1), replace=False)

@@ -75,12 +75,13 @@ def seabed_band(intensity: np.ndarray, cfg: SonarConfig) -> tuple[int, int]:
 
 def seabed_front(intensity: np.ndarray, every: int = 8) -> np.ndarray:
     """Range bin of the seabed's leading edge in each beam: the first bin where the smoothed
-    profile crosses halfway from its 10th to its 90th percentile (water to seabed). The
-    seabed's first return is a bright ridge along this edge, which a line fit would take for
-    a pipe lying across the beams."""
+    profile crosses halfway from the water (the first tenth of the ranges, always in the water
+    column above the seabed) to the seabed (its 90th percentile). The seabed's first return is
+    a bright ridge along this edge, which a line fit would take for a pipe across the beams."""
     smooth = cv2.blur(intensity, (9, 15))[:, ::every]
-    low, high = np.percentile(smooth, [10.0, 90.0], axis=0)
-    above = smooth > 0.5 * (low + high)
+    water = np.median(smooth[: max(1, len(smooth) // 10)], axis=0)
+    seabed = np.percentile(smooth, 90.0, axis=0)
+    above = smooth > 0.5 * (water + seabed)
     front = np.where(above.any(axis=0), np.argmax(above, axis=0), intensity.shape[0])
     beams = np.arange(intensity.shape[1])
     return np.interp(beams, beams[::every], front)

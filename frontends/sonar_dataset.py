@@ -45,6 +45,11 @@ class SonarSample:
         return np.isin(self.labels, PIPE_CLASSES)
 
     @property
+    def has_structure(self) -> bool:
+        """Whether anything built (pipe, fitting, net, sewer) is labelled in this ping."""
+        return bool(np.isin(self.labels, STRUCTURE_CLASSES).any())
+
+    @property
     def has_pipe(self) -> bool:
         """Whether any pipe or fitting is labelled in this ping."""
         return bool(self.pipe_mask.any())
@@ -96,9 +101,11 @@ def _random_world(cfg, seed: int, index: int, rng: np.random.Generator):
     )
 
     def sonar_factory():
-        sonar_cfg = cfg.sim.sensors.sonar.model_copy(
+        default = cfg.sim.sensors.sonar
+        sonar_cfg = default.model_copy(
             update={
-                "gain": float(rng.uniform(1.5, 6.0)),
+                # Log-uniform from a quarter to twice the simulator's default gain.
+                "gain": float(default.gain * np.exp(rng.uniform(np.log(0.25), np.log(2.0)))),
                 "speckle_looks": float(rng.uniform(0.8, 2.0)),
                 "noise_floor": float(rng.uniform(0.012, 0.035)),
                 "tvg_residual_db_per_m": float(rng.uniform(-1.2, 0.0)),

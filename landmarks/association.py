@@ -171,7 +171,10 @@ def _inverse_2x2(m: np.ndarray) -> np.ndarray:
 
 
 def _line_gauss_newton(
-    samples: np.ndarray, covariances: np.ndarray, point: np.ndarray, direction: np.ndarray,
+    samples: np.ndarray,
+    covariances: np.ndarray,
+    point: np.ndarray,
+    direction: np.ndarray,
     iterations: int,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Minimise sum_i |B^T (p_i - c)|^2 under (B^T S_i B) over c (across) and d (tilt).
@@ -188,10 +191,12 @@ def _line_gauss_newton(
         s = offsets @ direction
         W = _inverse_2x2(basis.T @ covariances @ basis)
         Wr = (W @ residual[:, :, None])[:, :, 0]
-        normal = np.block([
-            [W.sum(axis=0), (s[:, None, None] * W).sum(axis=0)],
-            [(s[:, None, None] * W).sum(axis=0), (s[:, None, None] ** 2 * W).sum(axis=0)],
-        ])
+        normal = np.block(
+            [
+                [W.sum(axis=0), (s[:, None, None] * W).sum(axis=0)],
+                [(s[:, None, None] * W).sum(axis=0), (s[:, None, None] ** 2 * W).sum(axis=0)],
+            ]
+        )
         gradient = -np.concatenate([Wr.sum(axis=0), (s[:, None] * Wr).sum(axis=0)])
         step = -np.linalg.solve(normal + 1e-9 * np.eye(4), gradient)
         point = point + basis @ step[:2]
@@ -316,10 +321,15 @@ class Associator:
             if to_centre @ to_centre - along * along > radius2:
                 continue
             s = (samples_world - run.point_world) @ run.direction_world
-            # A run grows along its axis, but not past an end where a node was seen.
-            gap_low = self.config.pipe_end_gap_m if run.low_closed else self.config.pipe_max_gap_m
-            gap_high = self.config.pipe_end_gap_m if run.high_closed else self.config.pipe_max_gap_m
-            if s.max() < run.s_min - gap_low or s.min() > run.s_max + gap_high:
+            gap = self.config.pipe_max_gap_m
+            if s.max() < run.s_min - gap or s.min() > run.s_max + gap:
+                continue
+            # A run grows along its axis, but not past an end where a node was seen: beyond
+            # it lies another run (e.g. the next one of a straight line through a valve).
+            end_gap = self.config.pipe_end_gap_m
+            if (run.low_closed and s.min() < run.s_min - end_gap) or (
+                run.high_closed and s.max() > run.s_max + end_gap
+            ):
                 continue
             basis = run.basis()
             offset, offset_cov = cross_offset(samples_world, covariances, run.point_world, basis)
@@ -381,7 +391,9 @@ class Associator:
         the normal's noise times the lever arm). ``covariance`` is (2, 2) over (angle, offset).
         """
         best, best_d2 = None, self._gate(2)
-        floor = np.diag([self.config.run_direction_sigma_floor_rad, self.config.track_sigma_floor_m])
+        floor = np.diag(
+            [self.config.run_direction_sigma_floor_rad, self.config.track_sigma_floor_m]
+        )
         for plane in self.planes:
             if plane.retired:
                 continue
@@ -411,7 +423,7 @@ class Associator:
     # ------------------------------------------------------------ confirmation
 
     def prune(self, frame: int) -> None:
-        """The validation count check, run every K keyframes: drop unconfirmed, rarely seen tracks."""
+        """The validation count check, run every K keyframes: drop rarely seen candidates."""
         every = self.config.confirm_check_every
         if frame % every:
             return
@@ -433,7 +445,7 @@ class Associator:
         self.runs, self.planes = kept_runs, kept_planes
 
     def is_loop_closure(self, track: Track, frame: int) -> bool:
-        """An association to a confirmed landmark unseen for ``loop_gap_keyframes`` closes a loop."""
+        """Whether matching a confirmed landmark unseen for ``loop_gap_keyframes`` closes a loop."""
         return track.confirmed and frame - track.last_frame >= self.config.loop_gap_keyframes
 
 
@@ -464,7 +476,7 @@ def consistent_subset(
                 best = list(clique)
             return
         for vertex in list(candidates):
-            expand(clique + [vertex], candidates & adjacent[vertex], excluded & adjacent[vertex])
+            expand([*clique, vertex], candidates & adjacent[vertex], excluded & adjacent[vertex])
             candidates.remove(vertex)
             excluded.add(vertex)
 

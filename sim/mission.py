@@ -32,7 +32,7 @@ from tqdm import tqdm
 from eval.trajectory import format_tum
 from frontends.oracle import ORACLE_MSGTYPE, encode
 from sim import navigation
-from sim.faults import FrameFaults, clutter_count, restamped, spurious_objects
+from sim.faults import FrameFaults, clutter_count, spurious_objects
 from sim.layout import World, build_world, stream
 from sim.oracle import ORACLE_SENSORS, LabelledObservation, Oracle, frame_stamps
 from sim.preview import world_preview
@@ -156,25 +156,13 @@ class _OracleStream:
                 yield stamp, 1, topic, message
 
 
-def _sensor_events(suite: Any, truth: GroundTruth, frames: FrameFaults) -> Iterator[Event]:
-    """Sensor frames rendered at every trajectory sample (the suite keeps each sensor's rate)."""
-    if suite is None:
-        return
-    stamps = truth.trajectory.stamps_ns.tolist()
-    for stamp, pose in zip(stamps, truth.trajectory.poses, strict=True):
-        groups: dict[str, list[tuple[str, Any]]] = {}
-        for topic, _, message in suite.render(pose, stamp):
-            frame = getattr(getattr(message, "header", None), "frame_id", topic)
-            groups.setdefault(frame, []).append((topic, message))
-        for group in groups.values():
-            # One frame (a cloud and its labels, an image and its camera info) is dropped,
-            # duplicated or re-stamped as a whole.
-            header_stamp = frames.stamp(stamp)
-            copies = frames.copies()
-            for topic, message in group:
-                stamped = restamped(message, header_stamp) if header_stamp != stamp else message
-                for _ in range(copies):
-                    yield stamp, 2, topic, stamped
+def _sensor_events(frames: Iterator[Any]) -> Iterator[Event]:
+    """The rendered sensor frames (``sim.sensors.suite.SensorFrame``, faults applied) as
+    events carrying CDR bytes."""
+    for frame in frames:
+        for topic, data in frame.records:
+            for _ in range(frame.copies):
+                yield frame.task.stamp_ns, 2, topic, data
 
 
 def simulate(config: InfraslamConfig, out_dir: Path, seed: int) -> SimResult:
@@ -192,10 +180,16 @@ def simulate(config: InfraslamConfig, out_dir: Path, seed: int) -> SimResult:
     observation_counts: Counter = Counter()
     oracle = _OracleStream(config, world, truth, seed, frames, observation_counts)
     suite = None
+    sensor_frames: Iterator[Any] = iter(())
     if sim.sensors.enabled:
         from sim.sensors import SensorSuite  # open3d is loaded only when sensors run
+        from sim.sensors.frames import render_frames
 
         suite = SensorSuite(world.map, world.seabed, config, stream(seed, "sensors"))
+        tasks = suite.schedule(truth.trajectory.stamps_ns, truth.trajectory.poses)
+        sensor_frames = render_frames(
+            suite, tasks, sim.sensors.workers, (world.map, world.seabed, config, seed)
+        )
 
     topics = config.mission.topics
     mission_path = out_dir / "mission.mcap"
@@ -209,7 +203,7 @@ def simulate(config: InfraslamConfig, out_dir: Path, seed: int) -> SimResult:
         nav_events = (
             (stamp, 0, topic, message) for stamp, topic, message in navigation.messages(nav, topics)
         )
-        streams = [nav_events, _sensor_events(suite, truth, frames)]
+        streams = [nav_events, _sensor_events(sensor_frames)]
         streams += [oracle.events(s) for s in oracle.sensors()]
         progress = tqdm(
             total=(truth.end_ns - truth.start_ns) * 1e-9,
@@ -220,7 +214,10 @@ def simulate(config: InfraslamConfig, out_dir: Path, seed: int) -> SimResult:
         )
         shown_ns = truth.start_ns
         for stamp, _, topic, message in heapq.merge(*streams, key=lambda event: event[:2]):
-            writer.write(topic, stamp, message)
+            if isinstance(message, bytes):  # rendered and serialised by a sensor worker
+                writer.write_cdr(topic, stamp, message)
+            else:
+                writer.write(topic, stamp, message)
             message_counts[topic] += 1
             if stamp - shown_ns >= 1_000_000_000:  # advance the bar in vehicle seconds
                 progress.update((stamp - shown_ns) * 1e-9)

@@ -134,9 +134,12 @@ class AssociationConfig(BaseModel):
         0.03, gt=0.0, description="a run's direction sigma never drops below this in gating, rad"
     )
     pipe_max_gap_m: float = Field(
-        0.5,
+        2.0,
         ge=0.0,
         description="largest gap along the axis between a pipe observation and its run, m",
+    )
+    pipe_end_gap_m: float = Field(
+        0.2, ge=0.0, description="the same past a run's end where a node was seen, m"
     )
     loop_gap_keyframes: int = Field(
         30,
@@ -191,7 +194,7 @@ class SolverConfig(BaseModel):
         0.02, gt=0.0, description="iSAM2 relinearisation threshold of landmarks (m, rad)"
     )
     relinearize_skip: int = Field(
-        1, ge=1, description="iSAM2 checks relinearisation every n updates"
+        5, ge=1, description="iSAM2 checks relinearisation every n updates"
     )
     marginals_every: int = Field(
         10, ge=1, description="landmark marginal covariances are refreshed every n keyframes"

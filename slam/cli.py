@@ -536,6 +536,53 @@ def run_command(
     )
 
 
+@app.command("demo")
+def demo_command(
+    out: Annotated[Path, typer.Option("--out", "-o", help="demo folder (created)")] = Path(
+        "runs/demo"
+    ),
+    seed: Annotated[int, typer.Option("--seed", help="simulator seed")] = 11,
+    config: ConfigOption = None,
+) -> None:
+    """Simulate the built-in inspection mission, run SLAM on it and evaluate it against ground
+    truth: OUT/sim holds the mission, OUT/run the run folder (trajectories, map, metrics,
+    report). Prints SLAM against dead reckoning.
+
+    Example: infraslam demo -o runs/demo --seed 11
+    """
+    from eval.summary import compare_run
+    from sim.mission import simulate
+    from slam.pipeline import run_mission
+
+    cfg = config_from(config)
+    typer.echo(f"[1/3] simulating the default mission (seed {seed}) into {out / 'sim'}")
+    simulated = simulate(cfg, out / "sim", seed)
+    summary = simulated.summary()
+    typer.echo(
+        f"      {summary['duration_s']:.0f} s, {summary['distance_m']:.1f} m, DR drift "
+        f"{summary['dr_final_error_percent_of_distance']:.2f} % of distance "
+        f"({summary['wall_time_s']:.0f} s wall)"
+    )
+    typer.echo("[2/3] running the iSAM2 backend on the simulator's oracle observations")
+    run = run_mission(simulated.mission_path, cfg, out / "run", frontends="oracle")
+    typer.echo(f"[3/3] evaluating {run.run_dir}")
+    typer.echo(compare_run(run.run_dir, cfg.evaluation).to_text())
+    for kind, values in run.metrics.get("map", {}).items():
+        rmse = values.get("position_rmse_m")
+        typer.echo(
+            f"  {kind:<9} P {values['precision']:.2f} R {values['recall']:.2f}  "
+            f"RMSE {'-' if rmse is None else f'{100 * rmse:.1f} cm'}  "
+            f"duplicates {values['duplicates']}"
+        )
+    products = sorted(p.name for p in run.run_dir.iterdir() if not p.name.startswith("."))
+    typer.echo(f"run folder {run.run_dir}: {', '.join(products)}")
+    typer.echo(
+        "not in this demo yet: SLAM from the sensor frontends' own detections "
+        "(run `infraslam run OUT/sim/mission.mcap --frontends sensors` to try the ones that "
+        "exist) and LiDAR odometry in the pipe."
+    )
+
+
 def main() -> None:
     """Entry point of the console script."""
     debug = "--debug" in sys.argv[1:]

@@ -286,7 +286,10 @@ def plane_parts(value: gtsam.OrientedPlane3) -> tuple[np.ndarray, float]:
 
 
 def point_on_plane_error(
-    p_world: np.ndarray, world_plane: gtsam.OrientedPlane3, sigma_m: float, want_jacobians: bool = False
+    p_world: np.ndarray,
+    world_plane: gtsam.OrientedPlane3,
+    sigma_m: float,
+    want_jacobians: bool = False,
 ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
     """Whitened signed distance (1,) of a point from a plane, with Jacobians wrt point and plane
     (GTSAM's plane convention ``n . p + d = 0``)."""

@@ -92,7 +92,7 @@ class SlamGraph:
     def add(
         self, factor: gtsam.NonlinearFactor, tag: Any = None, check: bool = False
     ) -> FactorRecord:
-        """Queue a factor; ``check`` asks for a residual check ``residual_check_delay`` updates later."""
+        """Queue a factor; ``check`` asks for its residual to be checked some updates later."""
         record = FactorRecord(factor, tag, self.updates, checked=not check)
         self._new_records.append(record)
         return record
@@ -180,7 +180,7 @@ class SlamGraph:
     # ------------------------------------------------------------ checks and refinement
 
     def due_checks(self, delay: int, probability: float) -> list[FactorRecord]:
-        """Factors checked now (``delay`` updates after they entered) whose residual is too large."""
+        """Factors due for their check (``delay`` updates in) whose residual is too large."""
         failed = []
         while self._unchecked and self.updates - self._unchecked[0].added_update >= delay:
             record = self._unchecked.popleft()

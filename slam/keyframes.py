@@ -105,7 +105,7 @@ class Keyframer:
         return pose0.compose(gtsam.Pose3.Expmap(fraction * step)).matrix()
 
     def attach(self, stamp_ns: int) -> tuple[Keyframe, np.ndarray, np.ndarray]:
-        """The keyframe nearest ``stamp_ns``, ``keyframe_T_body`` at that stamp and its covariance."""
+        """The keyframe nearest ``stamp_ns``, ``keyframe_T_body`` then, and its covariance."""
         stamps = [kf.stamp_ns for kf in self.keyframes]
         i = bisect.bisect_right(stamps, stamp_ns)
         # Candidates: the keyframe before the stamp and the one after it (if made yet).

@@ -309,13 +309,22 @@ class MissionWriter:
             topic, msgtype, typestore=self.typestore
         )
 
-    def write(self, topic: str, stamp_ns: int, message: Any) -> None:
-        """Serialize and write one message at log time ``stamp_ns``."""
+    def _connection(self, topic: str) -> Any:
         connection = self._connections.get(topic)
         if connection is None:
             raise MissionError(f"{self.path}: topic {topic!r} was not declared with add_topic")
+        return connection
+
+    def write(self, topic: str, stamp_ns: int, message: Any) -> None:
+        """Serialize and write one message at log time ``stamp_ns``."""
+        connection = self._connection(topic)
         data = self.typestore.serialize_cdr(message, connection.msgtype)
         self._writer.write(connection, int(stamp_ns), data)
+
+    def write_cdr(self, topic: str, stamp_ns: int, data: bytes) -> None:
+        """Write one message already serialised as CDR with ``typestore(2)`` (e.g. in a
+        worker process) at log time ``stamp_ns``."""
+        self._writer.write(self._connection(topic), int(stamp_ns), data)
 
     def __exit__(self, exc_type: object, *exc: object) -> None:
         try:

@@ -6,6 +6,7 @@ dead reckoning that drifts in heading. Observations are in ``base_link``, seeded
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
 
 import gtsam
@@ -56,7 +57,7 @@ def make_scene(seed: int = 0, loops: int = 2, rate_hz: float = 5.0, speed: float
     waypoints = np.vstack([np.tile(corners, (loops, 1)), corners[:1]])
     stamps, poses = [], []
     t = 0.0
-    for a, b in zip(waypoints[:-1], waypoints[1:], strict=True):
+    for a, b in itertools.pairwise(waypoints):
         yaw = float(np.arctan2(*(b - a)[::-1]))
         steps = int(np.linalg.norm(b - a) / speed * rate_hz)
         for k in range(steps):
@@ -84,7 +85,10 @@ def make_scene(seed: int = 0, loops: int = 2, rate_hz: float = 5.0, speed: float
             if np.linalg.norm(p_body) < RANGE_M:
                 observations.append(
                     PointObservation(
-                        int(stamp), "base_link", kind, p_body + rng.normal(0, POINT_SIGMA_M, 3),
+                        int(stamp),
+                        "base_link",
+                        kind,
+                        p_body + rng.normal(0, POINT_SIGMA_M, 3),
                         np.eye(3) * POINT_SIGMA_M**2,
                     )
                 )

@@ -32,6 +32,7 @@ def test_point_gating_accepts_inside_and_rejects_outside_the_gate() -> None:
     assert associator.match_point(PointKind.VALVE, outside, cov, _no_drift) is None
     # Per class: an elbow at the same place is not this valve.
     assert associator.match_point(PointKind.ELBOW, inside, cov, _no_drift) is None
+
     # The vehicle's drift since the last sighting widens the gate.
     def drift(_track):
         return np.eye(3) * 0.1**2
@@ -64,7 +65,10 @@ def test_weighted_axis_fit_trusts_precise_samples_over_elevation_noise() -> None
     along = np.linspace(0.0, 4.0, 12)
     covariances = np.array([precise if i % 3 == 0 else vague for i in range(12)])
     samples = np.array(
-        [s * direction + rng.multivariate_normal(np.zeros(3), c) for s, c in zip(along, covariances)]
+        [
+            s * direction + rng.multivariate_normal(np.zeros(3), c)
+            for s, c in zip(along, covariances, strict=True)
+        ]
     )
     _, d_plain, _ = axis_fit(samples)
     _, d_weighted, d_cov = axis_fit(samples, covariances)
@@ -80,12 +84,12 @@ def test_pipe_observation_matches_its_run_not_a_parallel_one() -> None:
     covs = np.tile(np.eye(3) * SIGMA**2, (6, 1, 1))
     line = np.outer(np.linspace(0.0, 3.0, 6), [1.0, 0.0, 0.0])
     near = associator.new_run(line, covs, frame=0)
-    far = associator.new_run(line + [0.0, 1.0, 0.0], covs, frame=0)
-    seen = line + [1.0, 0.02, 0.0]  # overlaps the first, 2 cm off its axis
+    far = associator.new_run(line + np.array([0.0, 1.0, 0.0]), covs, frame=0)
+    seen = line + np.array([1.0, 0.02, 0.0])  # overlaps the first, 2 cm off its axis
     assert associator.match_run(seen, covs, _no_drift) is near
-    assert associator.match_run(seen + [0.0, 0.98, 0.0], covs, _no_drift) is far
+    assert associator.match_run(seen + np.array([0.0, 0.98, 0.0]), covs, _no_drift) is far
     # No overlap along the axis (beyond the allowed gap): a different run.
-    assert associator.match_run(seen + [10.0, 0.0, 0.0], covs, _no_drift) is None
+    assert associator.match_run(seen + np.array([10.0, 0.0, 0.0]), covs, _no_drift) is None
 
 
 def test_pcm_keeps_the_largest_consistent_set() -> None:

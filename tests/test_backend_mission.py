@@ -34,8 +34,14 @@ def run(mission: Path, tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, 
 
 def test_run_folder_has_every_output(run: tuple[Path, dict]) -> None:
     out, metrics = run
-    for name in ("config.yaml", "trajectory_slam.tum", "trajectory_dr.tum",
-                 "trajectory_gt.tum", "map.json", "metrics.json"):
+    for name in (
+        "config.yaml",
+        "trajectory_slam.tum",
+        "trajectory_dr.tum",
+        "trajectory_gt.tum",
+        "map.json",
+        "metrics.json",
+    ):
         assert (out / name).is_file(), name
     assert json.loads((out / "metrics.json").read_text()) == json.loads(json.dumps(metrics))
     assert len(read_trajectory(out / "trajectory_slam.tum")) == len(

@@ -27,9 +27,7 @@ def _feed(
         merged = gap[0].start_T_end
         for increment in gap[1:]:
             merged = merged @ increment.start_T_end
-        spanning = Odometry(
-            gap[0].start_ns, gap[-1].end_ns, merged, sum(i.covariance for i in gap)
-        )
+        spanning = Odometry(gap[0].start_ns, gap[-1].end_ns, merged, sum(i.covariance for i in gap))
         odometry[drop] = [spanning]
     j = k = 0
     for i, increment in enumerate(odometry):
@@ -91,7 +89,11 @@ def test_a_false_positive_seen_once_never_enters_the_map(scene: Scene) -> None:
         stamp, "base_link", PointKind.TEE, np.array([1.0, 2.0, -3.0]), np.eye(3) * 1e-4
     )
     scene_with_ghost = Scene(
-        scene.truth, scene.odometry, scene.depths, [*scene.observations, ghost], scene.points,
+        scene.truth,
+        scene.odometry,
+        scene.depths,
+        [*scene.observations, ghost],
+        scene.points,
         scene.run,
     )
     backend = Backend(BackendConfig(), lambda frame: np.eye(4), world_T_body0=scene.truth.poses[0])
@@ -108,17 +110,23 @@ def test_injected_wrong_association_is_detected_and_undone(scene: Scene) -> None
     def inject(index: int) -> None:
         valve = next(p for p in backend.map().points if p.kind == PointKind.VALVE)
         body_T_world = np.linalg.inv(scene.truth.poses[index])
-        p_body = body_T_world[:3, :3] @ (valve.p_world + [1.5, 0.0, 0.0]) + body_T_world[:3, 3]
+        p_body = (
+            body_T_world[:3, :3] @ (valve.p_world + np.array([1.5, 0.0, 0.0])) + body_T_world[:3, 3]
+        )
         observation = PointObservation(
-            int(scene.truth.stamps_ns[index]), "base_link", PointKind.VALVE, p_body,
+            int(scene.truth.stamps_ns[index]),
+            "base_link",
+            PointKind.VALVE,
+            p_body,
             np.eye(3) * POINT_SIGMA_M**2,
         )
         wrong[index] = [(observation, valve.id)]
 
     # Run the first 150 odometry messages, then force the wrong observation onto the first
     # confirmed valve and feed the rest.
-    first = Scene(scene.truth, scene.odometry[:150], scene.depths, scene.observations,
-                  scene.points, scene.run)
+    first = Scene(
+        scene.truth, scene.odometry[:150], scene.depths, scene.observations, scene.points, scene.run
+    )
     for i, increment in enumerate(first.odometry):
         for observation in scene.observations:
             if scene.odometry[i].start_ns < observation.stamp_ns <= increment.end_ns:
@@ -127,9 +135,12 @@ def test_injected_wrong_association_is_detected_and_undone(scene: Scene) -> None
         backend.add_odometry(increment)
     inject(150)
     rest = Scene(
-        scene.truth, scene.odometry[150:], scene.depths[150:],
+        scene.truth,
+        scene.odometry[150:],
+        scene.depths[150:],
         [o for o in scene.observations if o.stamp_ns > scene.odometry[149].end_ns],
-        scene.points, scene.run,
+        scene.points,
+        scene.run,
     )
     result = _feed(backend, rest, extra={0: wrong[150]})
     assert result.stats["undone"] >= 1
@@ -152,9 +163,7 @@ def test_keyframer_thresholds_and_attachment() -> None:
     step = np.eye(4)
     step[0, 3] = 0.3
     cov = np.eye(6) * 1e-4
-    edges = [
-        keyframer.add(Odometry(k * 10**9, (k + 1) * 10**9, step, cov)) for k in range(7)
-    ]
+    edges = [keyframer.add(Odometry(k * 10**9, (k + 1) * 10**9, step, cov)) for k in range(7)]
     made = [e for e in edges if e is not None]
     # 0.3 m a step: a keyframe every 4 steps (1.2 m >= 1.0 m).
     assert [e.current.stamp_ns for e in made] == [4 * 10**9]

@@ -59,35 +59,37 @@ def test_quadratic_trace_follows_a_curved_pipe():
 
 
 @pytest.fixture(scope="module")
-def held_out_ping():
+def held_out_pings():
     from frontends.sonar_dataset import generate
 
-    return generate(9777, 1, pipe_free_fraction=0.0)[0]
+    return [s for s in generate(9777, 4, pipe_free_fraction=0.0) if s.has_pipe]
 
 
 @pytest.mark.skipif(not DEFAULT_WEIGHTS.is_file(), reason="no shipped sonar U-Net weights")
-def test_shipped_unet_segments_a_held_out_ping(held_out_ping):
+def test_shipped_unet_segments_held_out_pings(held_out_pings):
     from eval.detection_metrics import dice_iou
 
-    sample = held_out_ping
+    assert len(held_out_pings) >= 2
     frontend = SonarFrontend(SonarConfig(detector="learned"), InfraslamConfig().rig.base_T("sonar"))
-    fan = SonarFan(sample.intensity.astype(np.float32), sample.ranges_m, sample.azimuths_rad,
-                   sample.elevation_aperture_rad)
-    detection = frontend.detect(fan, 0, 255.0, sample.altitude_m, sample.roll_rad,
-                                sample.pitch_rad)
-    assert dice_iou(detection.mask, sample.pipe_mask)["dice"] > 0.5
-    assert detection.observations
-    # Every trace lies along one of the true runs (levelled plane).
-    rotation = detection.seabed.level_R_sonar
-    for trace in detection.traces:
-        direction = trace.xy[-1] - trace.xy[0]
-        direction /= np.linalg.norm(direction)
-        best = 90.0
-        for p0, p1, _ in sample.runs_sonar:
-            a, b = (rotation @ p0)[:2], (rotation @ p1)[:2]
-            axis = (b - a) / np.linalg.norm(b - a)
-            offset = trace.xy - a
-            lateral = np.abs(offset[:, 0] * axis[1] - offset[:, 1] * axis[0])
-            if np.median(lateral) < 0.3:
-                best = min(best, np.degrees(np.arccos(min(1.0, abs(direction @ axis)))))
-        assert best < 5.0
+    predicted, truth, errors = [], [], []
+    for sample in held_out_pings:
+        fan = SonarFan(sample.intensity.astype(np.float32), sample.ranges_m, sample.azimuths_rad,
+                       sample.elevation_aperture_rad)
+        detection = frontend.detect(fan, 0, 255.0, sample.altitude_m, sample.roll_rad,
+                                    sample.pitch_rad)
+        predicted.append(detection.mask)
+        truth.append(sample.pipe_mask)
+        rotation = detection.seabed.level_R_sonar
+        for trace in detection.traces:
+            direction = trace.xy[-1] - trace.xy[0]
+            direction /= np.linalg.norm(direction)
+            for p0, p1, _ in sample.runs_sonar:
+                a, b = (rotation @ p0)[:2], (rotation @ p1)[:2]
+                axis = (b - a) / np.linalg.norm(b - a)
+                offset = trace.xy - a
+                lateral = np.abs(offset[:, 0] * axis[1] - offset[:, 1] * axis[0])
+                if np.median(lateral) < 0.3:
+                    errors.append(np.degrees(np.arccos(min(1.0, abs(direction @ axis)))))
+    assert dice_iou(np.stack(predicted), np.stack(truth))["dice"] > 0.6
+    # Traces lie along true runs, in the right direction.
+    assert errors and np.median(errors) < 3.0

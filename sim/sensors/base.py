@@ -37,6 +37,12 @@ class SimSensor(ABC):
         self.world = world
         self.period_ns = round(1e9 / rate_hz)
         self.rng = rng
+        self.seed_sequence = rng.bit_generator.seed_seq
+
+    def begin_frame(self, index: int) -> None:
+        """Draw frame ``index``'s noise from its own stream (this sensor's seed and the index),
+        so a frame is the same whichever process renders it and in whatever order."""
+        self.rng = np.random.default_rng(frame_seed(self.seed_sequence, index))
 
     @abstractmethod
     def connections(self) -> list[tuple[str, str]]:
@@ -50,6 +56,12 @@ class SimSensor(ABC):
     @abstractmethod
     def write_preview(self, preview: Any, path: Path) -> None:
         """Write a PNG of a frame's ``preview`` payload to ``path``."""
+
+
+def frame_seed(seed: np.random.SeedSequence, *keys: int) -> np.random.SeedSequence:
+    """The seed of item ``keys`` under ``seed`` (as ``seed.spawn`` would make, without
+    spawning the ones before it)."""
+    return np.random.SeedSequence(seed.entropy, spawn_key=(*seed.spawn_key, *map(int, keys)))
 
 
 def label_cloud(

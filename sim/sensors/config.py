@@ -203,6 +203,12 @@ class SensorsConfig(_Section):
     raycast_threads: int = Field(
         1, ge=0, description="Embree threads per ray batch (0 = all cores)"
     )
+    workers: int = Field(
+        2,
+        ge=0,
+        description="processes rendering sensor frames in parallel with the recording "
+        "(0 or 1: render in the simulating process; the output is the same)",
+    )
     labels: bool = Field(True, description="publish per-frame labels under /sim/labels")
     water: WaterOpticsConfig = Field(WaterOpticsConfig(), description="water optics")
     world: WorldMeshConfig = Field(WorldMeshConfig(), description="world meshes")

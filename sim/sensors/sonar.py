@@ -19,6 +19,7 @@ holding the class that dominates each bin where it stands out of the noise.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -32,7 +33,7 @@ from sim.sensors.config import SonarConfig
 from sim.sensors.labels import LABEL_TOPIC_PREFIX, LabelClass
 from sim.sensors.vectors import rotate
 from sim.sensors.world import SimWorld
-from slam.mission import SonarFan, array_to_image, fan_to_sonar_image
+from slam.mission import SonarFan, array_to_image, fan_to_sonar_image, header
 
 SONAR_IMAGE = "marine_acoustic_msgs/msg/ProjectedSonarImage"
 
@@ -95,6 +96,12 @@ class SonarSensor(SimSensor):
         self.kernel = _beam_kernel(fan, cfg)
         # Gaussian range blur of the pulse (about one bin).
         self.range_kernel = np.array([0.25, 0.5, 0.25])
+        self._noise_level = (cfg.noise_floor * (1.0 + cfg.noise_growth_per_m * self.ranges)).astype(
+            np.float32
+        )
+        tvg = 10.0 ** (cfg.tvg_residual_db_per_m * self.ranges / 10.0)
+        self._display_gain = (tvg / cfg.noise_floor).astype(np.float32)
+        self._template: Any = None  # the ProjectedSonarImage of the first ping
 
     def connections(self) -> list[tuple[str, str]]:
         """The sonar image and its label mask."""
@@ -147,21 +154,14 @@ class SonarSensor(SimSensor):
         per_class = _spread(
             class_index * n_beams + beam, first, last, density, len(classes) * n_beams, n_bins
         ).reshape(len(classes), n_beams, n_bins)
-        echo = per_class.sum(axis=0)
+        total, dominant = _sum_and_argmax(per_class)
         echo = convolve1d(
-            convolve1d(echo, self.kernel, axis=0, mode="constant"), self.range_kernel, axis=1
+            convolve1d(total, self.kernel, axis=0, mode="constant"), self.range_kernel, axis=1
         )
-        image_linear = self._to_full_beams(echo)
-        noise_level = cfg.noise_floor * (1.0 + cfg.noise_growth_per_m * self.ranges)
-        intensity = self._acoustics(image_linear, noise_level)
-        labels = self._labels(per_class, classes, noise_level)
-        fan = SonarFan(intensity.T, self.ranges, self.azimuths, self.fan.vertical_rad)
+        intensity = self._acoustics(self._to_full_beams(echo))
+        labels = self._labels(total, classes, dominant)
         messages = [
-            (
-                self.topic,
-                SONAR_IMAGE,
-                fan_to_sonar_image(fan, stamp_ns, self.frame_id, self.fan.frequency_hz),
-            ),
+            (self.topic, SONAR_IMAGE, self._message(intensity, stamp_ns)),
             (
                 f"{LABEL_TOPIC_PREFIX}/sonar",
                 IMAGE,
@@ -179,6 +179,20 @@ class SonarSensor(SimSensor):
         }
         return Rendered(messages, preview, float(structure.mean()))
 
+    def _message(self, intensity: np.ndarray, stamp_ns: int) -> Any:
+        """The ProjectedSonarImage of a ping (beams, bins): the beam geometry is the same
+        every ping, so the message is built once and only its header and data change."""
+        if self._template is None:
+            fan = SonarFan(intensity.T, self.ranges, self.azimuths, self.fan.vertical_rad)
+            self._template = fan_to_sonar_image(fan, 0, self.frame_id, self.fan.frequency_hz)
+        template = self._template
+        data = np.ascontiguousarray(intensity.T).reshape(-1)
+        return dataclasses.replace(
+            template,
+            header=header(stamp_ns, self.frame_id),
+            image=dataclasses.replace(template.image, data=data),
+        )
+
     def _to_full_beams(self, per_cast_beam: np.ndarray) -> np.ndarray:
         """(cast beams, bins) -> (beams, bins) by linear interpolation across beams."""
         if self.cfg.beam_stride == 1:
@@ -189,35 +203,36 @@ class SonarSensor(SimSensor):
         frac = (index - low)[:, None].astype(np.float32)
         return per_cast_beam[low] * (1.0 - frac) + per_cast_beam[high] * frac
 
-    def _acoustics(self, echo: np.ndarray, noise_level: np.ndarray) -> np.ndarray:
-        """Speckle, noise, TVG residual and log compression: (beams, bins) linear -> uint8."""
+    def _acoustics(self, echo: np.ndarray) -> np.ndarray:
+        """Speckle, noise, TVG residual and log compression: (beams, bins) linear float32 ->
+        uint8 (in place on one buffer: the ping image is the sonar's largest array)."""
         cfg = self.cfg
         looks = cfg.speckle_looks
         if looks == 1.0:  # Rayleigh amplitude: exponential intensity (cheaper than gamma(1))
-            speckle = self.rng.standard_exponential(echo.shape, dtype=np.float32)
+            power = _exponential(self.rng, echo.shape)
         else:
-            speckle = self.rng.standard_gamma(looks, echo.shape, dtype=np.float32) / np.float32(
-                looks
-            )
-        noise = self.rng.standard_exponential(echo.shape, dtype=np.float32)
-        noise *= noise_level.astype(np.float32)
-        tvg = (10.0 ** (cfg.tvg_residual_db_per_m * self.ranges / 10.0)).astype(np.float32)
-        power = (echo * speckle * cfg.gain + noise) * tvg
-        # Log display: 0 at zero power, the noise floor at about a tenth, saturating
-        # DISPLAY_RANGE_DB above it.
-        scale = 255.0 / float(np.log1p(10.0 ** (DISPLAY_RANGE_DB / 10.0)))
-        display = np.log1p(power * (1.0 / cfg.noise_floor)) * scale
-        return np.clip(display, 0.0, 255.0).astype(np.uint8)
+            power = self.rng.standard_gamma(looks, echo.shape, dtype=np.float32)
+            power *= np.float32(1.0 / looks)
+        power *= echo
+        power *= np.float32(cfg.gain)
+        noise = _exponential(self.rng, echo.shape)
+        noise *= self._noise_level
+        power += noise
+        # Log display of the TVG-sloped power relative to the noise floor: 0 at zero power,
+        # the noise floor at about a tenth, saturating DISPLAY_RANGE_DB above it.
+        power *= self._display_gain
+        np.log1p(power, out=power)
+        power *= np.float32(255.0 / np.log1p(10.0 ** (DISPLAY_RANGE_DB / 10.0)))
+        np.clip(power, 0.0, 255.0, out=power)
+        return power.astype(np.uint8)
 
-    def _labels(
-        self, per_class: np.ndarray, classes: np.ndarray, noise_level: np.ndarray
-    ) -> np.ndarray:
+    def _labels(self, total: np.ndarray, classes: np.ndarray, dominant: np.ndarray) -> np.ndarray:
         """mono8 (bins, beams): the dominant class where the return stands out of the noise
         (decided per cast beam, each beam taking its nearest cast beam's label)."""
         if len(classes) == 0:
             return np.zeros((len(self.ranges), len(self.azimuths)), np.uint8)
-        labels = classes[np.argmax(per_class, axis=0)].astype(np.uint8)
-        labels[per_class.sum(axis=0) * self.cfg.gain < LABEL_SNR * noise_level] = LabelClass.NONE
+        labels = classes[dominant].astype(np.uint8)
+        labels[total * self.cfg.gain < LABEL_SNR * self._noise_level] = LabelClass.NONE
         nearest = np.minimum(
             np.round(np.arange(len(self.azimuths)) / self.cfg.beam_stride).astype(int),
             len(self.cast_azimuths) - 1,
@@ -243,10 +258,41 @@ def _spread(
 ) -> np.ndarray:
     """Sum ``density`` over bins ``[first, last)`` of each ``beam``: (n_beams, n_bins)."""
     width = n_bins + 1
-    steps = np.bincount(beam * width + first, density, n_beams * width)
-    steps -= np.bincount(beam * width + last, density, n_beams * width)
+    row = beam * width
+    # Steps up at each footprint's first bin and down past its last, in one pass.
+    steps = np.bincount(
+        np.concatenate([row + first, row + last]),
+        np.concatenate([density, -density]),
+        n_beams * width,
+    )
     summed = np.cumsum(steps.astype(np.float32).reshape(n_beams, width), axis=1)[:, :n_bins]
-    return np.maximum(summed, 0.0)  # float32 rounding may leave -1e-9 after a footprint
+    return np.maximum(summed, 0.0, out=summed)  # float32 rounding may leave -1e-9
+
+
+def _exponential(rng: np.random.Generator, shape: tuple[int, ...]) -> np.ndarray:
+    """Unit exponential float32 draws by inversion, ``-log(1 - U)``: half the time of
+    numpy's float32 ziggurat on a ping-sized image."""
+    draws = rng.random(shape, dtype=np.float32)
+    np.negative(draws, out=draws)
+    np.log1p(draws, out=draws)
+    return np.negative(draws, out=draws)
+
+
+def _sum_and_argmax(per_class: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Sum and argmax over the first axis of (classes, ...), one class at a time: a few
+    classes over a large image, where ``argmax(axis=0)`` strides slowly."""
+    if len(per_class) == 0:
+        return np.zeros(per_class.shape[1:], per_class.dtype), np.zeros(per_class.shape[1:], int)
+    total = per_class[0].copy()
+    best = per_class[0].copy()
+    dominant = np.zeros(per_class.shape[1:], np.intp)
+    for k in range(1, len(per_class)):
+        layer = per_class[k]
+        total += layer
+        stronger = layer > best
+        dominant[stronger] = k
+        np.maximum(best, layer, out=best)
+    return total, dominant
 
 
 def _beam_kernel(fan: FanGeometry, cfg: SonarConfig) -> np.ndarray:

@@ -10,6 +10,12 @@ schedule and renders only where its world is)::
         for topic, msgtype, message in suite.render(world_T_body, stamp_ns):
             writer.write(topic, stamp_ns, message)
     suite.previews(out_dir)
+
+The mission simulator instead plans every frame first (``schedule``: the ground-truth poses
+are known before anything is rendered) and renders the plan with ``sim.sensors.frames``, in
+worker processes, each frame ready for the recording (``frame``: faults applied, CDR bytes).
+Frame ``k`` of a sensor draws its noise and faults from its own stream (``begin_frame``), so
+the recording does not depend on which process rendered what.
 """
 
 from __future__ import annotations
@@ -17,12 +23,14 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any, NamedTuple
 
 import numpy as np
 
 from landmarks.types import LandmarkMap
+from sim.faults import FrameFaults, restamped
 from sim.layout import Seabed
-from sim.sensors.base import Message, Rendered, SimSensor
+from sim.sensors.base import Message, Rendered, SimSensor, frame_seed
 from sim.sensors.camera import CameraSensor
 from sim.sensors.labels import LABEL_TOPIC_PREFIX
 from sim.sensors.lidar import LidarSensor
@@ -30,6 +38,9 @@ from sim.sensors.sonar import SonarSensor
 from sim.sensors.stereo import StereoSensor
 from sim.sensors.world import build_world
 from slam.config import InfraslamConfig
+from slam.mission import typestore
+
+FAULTS_KEY = 1  # frame k's faults are drawn from its sensor's stream at key (k, FAULTS_KEY)
 
 
 @dataclass
@@ -46,12 +57,37 @@ class SensorStats:
         return self.frames / self.seconds if self.seconds > 0 else 0.0
 
 
+class FrameTask(NamedTuple):
+    """One planned frame: sensor ``slot`` renders its frame ``index`` at ``stamp_ns``."""
+
+    stamp_ns: int
+    slot: int
+    index: int
+    world_T_body: np.ndarray
+
+
+@dataclass
+class SensorFrame:
+    """A rendered frame ready for the recording: its messages as CDR bytes, to be written
+    ``copies`` times (0 dropped, 2 duplicated; ``sim.faults``)."""
+
+    task: FrameTask
+    copies: int
+    records: list[tuple[str, bytes]]  # (topic, CDR-serialised message)
+    interest: float
+    preview: Any  # None unless the frame beat the best its renderer had produced
+    seconds: float  # rendering time
+    rendered: bool  # False where the sensor saw nothing of its world
+
+
 @dataclass
 class _Slot:
     sensor: SimSensor
     base_T_sensor: np.ndarray
     next_due_ns: int | None = None
+    due: int = 0  # frames due so far: the index of the next one
     best: Rendered | None = None
+    offered: float = -np.inf  # best interest this process has returned a preview for
     stats: SensorStats | None = None
 
 
@@ -63,6 +99,7 @@ class SensorSuite:
     ) -> None:
         sensors_cfg = cfg.sim.sensors
         self.labels = sensors_cfg.labels
+        self.faults = cfg.sim.faults
         self._slots: list[_Slot] = []
         if not sensors_cfg.enabled:
             return
@@ -115,35 +152,112 @@ class SensorSuite:
         pairs = [pair for slot in self._slots for pair in slot.sensor.connections()]
         return [pair for pair in pairs if self.labels or not pair[0].startswith(LABEL_TOPIC_PREFIX)]
 
+    def _due(self, slot: _Slot, stamp_ns: int) -> int | None:
+        """The index of the frame ``slot`` is due to render at ``stamp_ns``, or None."""
+        if slot.next_due_ns is not None and stamp_ns < slot.next_due_ns:
+            return None
+        period = slot.sensor.period_ns
+        slot.next_due_ns = (
+            stamp_ns + period if slot.next_due_ns is None else slot.next_due_ns + period
+        )
+        if slot.next_due_ns <= stamp_ns:  # the caller jumped ahead: resume from now
+            slot.next_due_ns = stamp_ns + period
+        slot.due += 1
+        return slot.due - 1
+
+    def _render(self, task: FrameTask) -> tuple[Rendered | None, float]:
+        """Render one frame; returns it (label messages only when enabled) and the seconds."""
+        slot = self._slots[task.slot]
+        slot.sensor.begin_frame(task.index)
+        started = time.perf_counter()
+        rendered = slot.sensor.render(
+            np.asarray(task.world_T_body) @ slot.base_T_sensor, int(task.stamp_ns)
+        )
+        seconds = time.perf_counter() - started
+        if rendered is not None and not self.labels:
+            rendered.messages = [
+                m for m in rendered.messages if not m[0].startswith(LABEL_TOPIC_PREFIX)
+            ]
+        return rendered, seconds
+
+    def _account(self, slot: _Slot, rendered: bool, seconds: float) -> None:
+        slot.stats.seconds += seconds
+        slot.stats.calls += 1
+        slot.stats.frames += int(rendered)
+
+    def _keep_preview(self, slot: _Slot, preview: Any, interest: float) -> None:
+        if slot.best is None or interest > slot.best.interest:
+            slot.best = Rendered([], preview, interest)
+
     def render(self, world_T_body: np.ndarray, stamp_ns: int) -> list[Message]:
         """Messages of every sensor due at ``stamp_ns`` that sees its world from this pose."""
         messages: list[Message] = []
-        for slot in self._slots:
-            if slot.next_due_ns is not None and stamp_ns < slot.next_due_ns:
+        for index, slot in enumerate(self._slots):
+            frame = self._due(slot, stamp_ns)
+            if frame is None:
                 continue
-            period = slot.sensor.period_ns
-            slot.next_due_ns = (
-                stamp_ns + period if slot.next_due_ns is None else slot.next_due_ns + period
-            )
-            if slot.next_due_ns <= stamp_ns:  # the caller jumped ahead: resume from now
-                slot.next_due_ns = stamp_ns + period
-            started = time.perf_counter()
-            rendered = slot.sensor.render(
-                np.asarray(world_T_body) @ slot.base_T_sensor, int(stamp_ns)
-            )
-            slot.stats.seconds += time.perf_counter() - started
-            slot.stats.calls += 1
+            rendered, seconds = self._render(FrameTask(stamp_ns, index, frame, world_T_body))
+            self._account(slot, rendered is not None, seconds)
             if rendered is None:
                 continue
-            slot.stats.frames += 1
-            if slot.best is None or rendered.interest > slot.best.interest:
-                slot.best = Rendered([], rendered.preview, rendered.interest)
-            messages.extend(
-                m
-                for m in rendered.messages
-                if self.labels or not m[0].startswith(LABEL_TOPIC_PREFIX)
-            )
+            self._keep_preview(slot, rendered.preview, rendered.interest)
+            messages.extend(rendered.messages)
         return messages
+
+    def schedule(self, stamps_ns: np.ndarray, world_T_body: np.ndarray) -> list[FrameTask]:
+        """Every frame due along a trajectory (stamps (N,), poses (N, 4, 4)), in time order
+        (sensors in suite order at equal stamps)."""
+        tasks = []
+        for stamp, pose in zip(np.asarray(stamps_ns).tolist(), world_T_body, strict=True):
+            for index, slot in enumerate(self._slots):
+                frame = self._due(slot, stamp)
+                if frame is not None:
+                    tasks.append(FrameTask(stamp, index, frame, pose))
+        return tasks
+
+    def frame(self, task: FrameTask) -> SensorFrame:
+        """Render a planned frame and make it ready for the recording: frame faults (drop,
+        duplicate, header-stamp jitter) drawn from the frame's own stream, messages
+        serialised. One frame (a cloud and its labels, an image and its camera info) is
+        dropped, duplicated or re-stamped as a whole."""
+        slot = self._slots[task.slot]
+        rendered, seconds = self._render(task)
+        if rendered is None:
+            return SensorFrame(task, 0, [], 0.0, None, seconds, False)
+        faults_rng = np.random.default_rng(
+            frame_seed(slot.sensor.seed_sequence, task.index, FAULTS_KEY)
+        )
+        faults = FrameFaults(self.faults, faults_rng)
+        stamp = faults.stamp(task.stamp_ns)
+        copies = faults.copies()
+        store = typestore(2)
+        records = [
+            (
+                topic,
+                bytes(
+                    store.serialize_cdr(
+                        m if stamp == task.stamp_ns else restamped(m, stamp), msgtype
+                    )
+                ),
+            )
+            for topic, msgtype, m in rendered.messages
+        ]
+        preview = None
+        if rendered.interest > slot.offered:  # see ``absorb``
+            slot.offered = rendered.interest
+            preview = rendered.preview
+        return SensorFrame(task, copies, records, rendered.interest, preview, seconds, True)
+
+    def absorb(self, frame: SensorFrame) -> SensorFrame:
+        """Account a frame from ``frame`` (of this suite or a copy in another process), in
+        plan order; returns it. A renderer returns a preview only when it beats its own best
+        so far and each renderer sees its frames in plan order, so the first of the most
+        interesting frames always arrives with its preview, whatever the schedule."""
+        slot = self._slots[frame.task.slot]
+        self._account(slot, frame.rendered, frame.seconds)
+        if frame.preview is not None:
+            self._keep_preview(slot, frame.preview, frame.interest)
+        return frame
 
     def stats(self) -> dict[str, SensorStats]:
         """Per-sensor rendering statistics (keyed by frame id)."""
