@@ -5,16 +5,21 @@ wall time of a whole mission (``infraslam simulate``).
     .venv/bin/python benchmarks/simulator.py --duration 60 --json  # one JSON object
     .venv/bin/python benchmarks/simulator.py --no-sensors          # navigation and oracle only
 
-Rows: ``sensor:<name>`` (ray-cast rendering, sim/sensors) and ``oracle:<name>`` (ground-truth
-observations, sim/oracle.py): frames made, seconds spent, frames per second of that time.
-``navigation_s`` is the world, trajectory and navigation simulation; ``wall_s`` the whole run
-including writing the MCAP and previews; ``realtime_factor`` vehicle seconds per wall second.
+Rows: ``sensor:<name>`` (ray-cast rendering, sim/sensors, in the ``sim.sensors.workers``
+processes) and ``oracle:<name>`` (ground-truth observations, sim/oracle.py, in the main
+process): frames made, seconds spent, CPU milliseconds per frame, frames per second of the
+time spent. ``navigation_s`` is the world, trajectory and navigation simulation; ``wall_s`` the
+whole run including writing the MCAP and previews; ``cpu_s`` the main process's CPU time plus
+the workers' rendering CPU; ``realtime_factor`` vehicle seconds per wall second. The machine's
+load average is printed with the figures: on a shared machine wall times follow the load, CPU
+times much less.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import tempfile
 from pathlib import Path
 
@@ -30,6 +35,9 @@ def main() -> None:
         "--duration", type=float, default=None, help="vehicle seconds (default: config)"
     )
     parser.add_argument("--no-sensors", action="store_true", help="skip the sensor renderers")
+    parser.add_argument(
+        "--workers", type=int, default=None, help="sensor worker processes (default: config)"
+    )
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     args = parser.parse_args()
 
@@ -38,14 +46,21 @@ def main() -> None:
         cfg.sim.duration_s = args.duration
     cfg.sim.sensors.enabled = cfg.sim.sensors.enabled and not args.no_sensors
     cfg.sim.previews = False
+    if args.workers is not None:
+        cfg.sim.sensors.workers = args.workers
+    load_before = os.getloadavg()
     with tempfile.TemporaryDirectory(prefix="simbench-") as folder:
         result = simulate(cfg, Path(folder), args.seed)
     rows = {f"sensor:{name}": stats for name, stats in result.sensor_stats.items()}
     rows |= {f"oracle:{name}": stats for name, stats in result.oracle_stats.items()}
+    render_cpu = sum(stats["cpu_seconds"] for stats in result.sensor_stats.values())
     summary = {
         "seed": args.seed,
+        "workers": cfg.sim.sensors.workers if cfg.sim.sensors.enabled else 0,
+        "load_average_1min": [round(load_before[0], 2), round(os.getloadavg()[0], 2)],
         "vehicle_s": round(result.duration_s, 3),
         "wall_s": round(result.wall_time_s, 3),
+        "cpu_s": round(result.cpu_time_s + render_cpu, 3),
         "navigation_s": round(result.navigation_s, 3),
         "realtime_factor": round(result.duration_s / result.wall_time_s, 2),
         "messages": sum(result.message_counts.values()),
@@ -54,14 +69,20 @@ def main() -> None:
     if args.json:
         print(json.dumps(summary, indent=2))
         return
-    print(f"{'stream':<16} {'frames':>8} {'seconds':>9} {'frames/s':>10}")
+    print(f"{'stream':<16} {'frames':>8} {'seconds':>9} {'cpu ms/frame':>13} {'frames/s':>10}")
     for name, stats in rows.items():
         rate = stats["frames_per_second"]
-        print(f"{name:<16} {stats['frames']:>8} {stats['seconds']:>9.2f} {rate:>10.1f}")
+        cpu_ms = 1e3 * stats["cpu_seconds"] / max(stats["frames"], 1)
+        print(
+            f"{name:<16} {stats['frames']:>8} {stats['seconds']:>9.2f} {cpu_ms:>13.1f}"
+            f" {rate:>10.1f}"
+        )
     print(
         f"mission: {summary['vehicle_s']:.0f} vehicle s, {summary['messages']} messages, "
         f"navigation {summary['navigation_s']:.2f} s, wall {summary['wall_s']:.1f} s "
-        f"({summary['realtime_factor']:.1f}x real time)"
+        f"({summary['realtime_factor']:.1f}x real time), CPU {summary['cpu_s']:.1f} s, "
+        f"{summary['workers']} sensor workers, load average {load_before[0]:.1f} before / "
+        f"{summary['load_average_1min'][1]:.1f} after"
     )
 
 

@@ -31,13 +31,12 @@ import numpy as np
 from eval.detection_metrics import dice_iou
 from frontends.config import SonarConfig
 from frontends.sonar import SonarFrontend
-from frontends.sonar_dataset import SonarSample, generate
+from frontends.sonar_dataset import SonarSample, generate, trace_errors
 from frontends.sonar_learned import DEFAULT_WEIGHTS
 from slam.config import InfraslamConfig
 from slam.mission import SonarFan
 
 TEST_SPLIT = 9000  # dataset seeds of the held-out split (training uses 1000+, 2000+)
-MATCH_M = 0.5  # a trace farther than this (median) from every run is a false detection
 
 
 def _fan(sample: SonarSample) -> SonarFan:
@@ -47,38 +46,6 @@ def _fan(sample: SonarSample) -> SonarFan:
         sample.azimuths_rad,
         sample.elevation_aperture_rad,
     )
-
-
-def _segment_distances(xy: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    ab = b - a
-    t = np.clip(((xy - a) @ ab) / max(float(ab @ ab), 1e-12), 0.0, 1.0)
-    return np.linalg.norm(xy - (a + t[:, None] * ab), axis=1)
-
-
-def trace_errors(trace_xy: np.ndarray, runs_level: list[tuple[np.ndarray, np.ndarray]]):
-    """(direction error deg, lateral error at 3 m or None, matched) of one trace against the
-    ground-truth runs (levelled-plane segments): the run nearest to most samples."""
-    distances = np.stack([_segment_distances(trace_xy, a, b) for a, b in runs_level])
-    votes = np.bincount(np.argmin(distances, axis=0), minlength=len(runs_level))
-    run = int(np.argmax(votes))
-    if np.median(distances[run]) > MATCH_M:
-        return None, None, False
-    a, b = runs_level[run]
-    axis = (b - a) / np.linalg.norm(b - a)
-    centred = trace_xy - trace_xy.mean(axis=0)
-    direction = np.linalg.svd(centred, full_matrices=False)[2][0]
-    error_deg = float(np.degrees(np.arccos(min(1.0, abs(float(direction @ axis))))))
-    ground = np.linalg.norm(trace_xy, axis=1)
-    lateral = None
-    if ground.min() <= 3.5 and ground.max() >= 2.5:
-        # The trace point at 3 m ground range, interpolated along the samples.
-        dense = np.linspace(0.0, 1.0, 200)
-        s = np.linspace(0.0, 1.0, len(trace_xy))
-        path = np.column_stack([np.interp(dense, s, trace_xy[:, k]) for k in range(2)])
-        at = path[np.argmin(np.abs(np.linalg.norm(path, axis=1) - 3.0))]
-        offset = at - a
-        lateral = float(abs(offset[0] * axis[1] - offset[1] * axis[0]))
-    return error_deg, lateral, True
 
 
 def evaluate(frontend: SonarFrontend, samples: list[SonarSample]) -> dict:

@@ -237,11 +237,15 @@ class SonarConfig(BaseModel):
         0.4, gt=0.0, description="largest gap between inliers along one segment, m"
     )
     edge_guard_m: float = Field(
-        0.5, gt=0.0, description="returns this close in range to the seabed's leading edge "
+        0.5,
+        gt=0.0,
+        description="returns this close in range to the seabed's leading edge (in their beam) "
         "are on the edge, m",
     )
     max_front_share: float = Field(
-        0.5, ge=0.0, le=1.0,
+        0.5,
+        ge=0.0,
+        le=1.0,
         description="a segment with more of its returns on the seabed's leading edge is the "
         "edge's bright first return, not a pipe",
     )

@@ -21,6 +21,7 @@ STRUCTURE_CLASSES = (3, 4, 5, 6, 7, 8, 9, 10)  # sim.sensors.labels: pipe ... se
 PIPE_CLASSES = (3, 4, 5, 6, 7)  # pipe, valve, elbow, tee, pipe end: what the U-Net learns
 FAN_RANGE_M = 10.5  # the fan's reach on the seabed (10 m slant range), with a margin
 FAN_HALF_ANGLE_RAD = np.radians(70.0)
+MATCH_M = 0.5  # a trace farther than this (median) from every run is a false detection
 
 
 @dataclass(frozen=True)
@@ -208,3 +209,37 @@ def _ping(cfg, world, seabed, sonar_factory, pipe_free: bool, rng: np.random.Gen
         pitch_rad=float(pitch),
         runs_sonar=runs_sonar,
     )
+
+
+def _segment_distances(xy: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    ab = b - a
+    t = np.clip(((xy - a) @ ab) / max(float(ab @ ab), 1e-12), 0.0, 1.0)
+    return np.linalg.norm(xy - (a + t[:, None] * ab), axis=1)
+
+
+def trace_errors(
+    trace_xy: np.ndarray, runs_level: list[tuple[np.ndarray, np.ndarray]]
+) -> tuple[float | None, float | None, bool]:
+    """(direction error deg, lateral error at 3 m or None, matched) of one trace against the
+    ground-truth runs (levelled-plane segments): the run nearest to most samples."""
+    distances = np.stack([_segment_distances(trace_xy, a, b) for a, b in runs_level])
+    votes = np.bincount(np.argmin(distances, axis=0), minlength=len(runs_level))
+    run = int(np.argmax(votes))
+    if np.median(distances[run]) > MATCH_M:
+        return None, None, False
+    a, b = runs_level[run]
+    axis = (b - a) / np.linalg.norm(b - a)
+    centred = trace_xy - trace_xy.mean(axis=0)
+    direction = np.linalg.svd(centred, full_matrices=False)[2][0]
+    error_deg = float(np.degrees(np.arccos(min(1.0, abs(float(direction @ axis))))))
+    ground = np.linalg.norm(trace_xy, axis=1)
+    lateral = None
+    if ground.min() <= 3.5 and ground.max() >= 2.5:
+        # The trace point at 3 m ground range, interpolated along the samples.
+        dense = np.linspace(0.0, 1.0, 200)
+        s = np.linspace(0.0, 1.0, len(trace_xy))
+        path = np.column_stack([np.interp(dense, s, trace_xy[:, k]) for k in range(2)])
+        at = path[np.argmin(np.abs(np.linalg.norm(path, axis=1) - 3.0))]
+        offset = at - a
+        lateral = float(abs(offset[0] * axis[1] - offset[1] * axis[0]))
+    return error_deg, lateral, True

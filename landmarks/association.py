@@ -107,7 +107,7 @@ class RunTrack(Track):
     cross_covariance: np.ndarray = field(default_factory=lambda: np.eye(2) * 1e-4)
     direction_cov: np.ndarray = field(default_factory=lambda: np.eye(3))  # of direction_world
     nodes: dict[int, int] = field(default_factory=dict)  # point track id -> end (0 low, 1 high s)
-    low_closed: bool = False  # a node (elbow, tee, valve, end) was seen at the low-s end
+    low_closed: bool = False  # a real end (elbow, tee, valve, end) was seen at the low-s end
     high_closed: bool = False
 
     def basis(self) -> np.ndarray:

@@ -8,12 +8,15 @@
     DIR/dead_reckoning.tum           the DR solution at the same stamps
     DIR/config.yaml                  the resolved config (with the seed used)
     DIR/simulation.json              summary: duration, distance, DR drift, message and
-                                     observation counts, wall time
+                                     observation counts, wall and CPU time, rendering rates
     DIR/preview/world.png            top view; the sensors add preview_<sensor>.png
 
 Every random draw comes from a per-subsystem stream of the seed (``sim.layout.stream``), so
 the same seed gives byte-identical ground truth, and switching a fault or the sensors on or
-off does not change the world, the trajectory or the navigation errors.
+off does not change the world, the trajectory or the navigation errors. Sensor frames are
+planned from the ground truth first and rendered by ``sim.sensors.workers`` processes while this
+one simulates the oracle and writes the recording in time order; every frame draws from its
+own stream, so the recording is the same whatever the number of workers.
 """
 
 from __future__ import annotations
@@ -58,6 +61,7 @@ class SimResult:
     distance_m: float
     dr_final_error_percent: float
     wall_time_s: float
+    cpu_time_s: float  # of the simulating process (sensor workers report theirs per sensor)
     message_counts: dict[str, int] = field(default_factory=dict)
     observation_counts: dict[str, int] = field(default_factory=dict)
     sensor_stats: dict[str, dict[str, float]] = field(default_factory=dict)
@@ -72,6 +76,7 @@ class SimResult:
             "distance_m": round(self.distance_m, 3),
             "dr_final_error_percent_of_distance": round(self.dr_final_error_percent, 4),
             "wall_time_s": round(self.wall_time_s, 2),
+            "cpu_time_s": round(self.cpu_time_s, 2),
             "message_counts": self.message_counts,
             "observation_counts": self.observation_counts,
             "sensor_stats": self.sensor_stats,
@@ -80,10 +85,11 @@ class SimResult:
         }
 
 
-def _rate(frames: int, seconds: float) -> dict[str, float]:
+def _rate(frames: int, seconds: float, cpu_seconds: float) -> dict[str, float]:
     return {
         "frames": int(frames),
         "seconds": round(seconds, 3),
+        "cpu_seconds": round(cpu_seconds, 3),
         "frames_per_second": round(frames / seconds, 2) if seconds > 0 else 0.0,
     }
 
@@ -119,7 +125,7 @@ class _OracleStream:
         self.truth = truth
         self.frames = frames
         self.counts = counts
-        self.timing: dict[str, list[float]] = {}  # sensor: [frames, seconds]
+        self.timing: dict[str, list[float]] = {}  # sensor: [frames, seconds, CPU seconds]
         self.clutter_rng = clutter_rng
 
     def sensors(self) -> list[str]:
@@ -142,11 +148,12 @@ class _OracleStream:
         for stamp, pose in zip(stamps.tolist(), world_T_sensor, strict=True):
             clutter = clutter_count(self.config.sim.faults.clutter, self.clutter_rng)
             header_stamp = self.frames.stamp(stamp)
-            started = time.perf_counter()
+            started, cpu_started = time.perf_counter(), time.process_time()
             items = self.oracle.observe(sensor, pose, header_stamp, clutter)
-            timing = self.timing.setdefault(sensor, [0, 0.0])
+            timing = self.timing.setdefault(sensor, [0, 0.0, 0.0])
             timing[0] += 1
             timing[1] += time.perf_counter() - started
+            timing[2] += time.process_time() - cpu_started
             for item in items:
                 self.counts[_observation_class(item)] += 1
             message = encode(
@@ -167,7 +174,7 @@ def _sensor_events(frames: Iterator[Any]) -> Iterator[Event]:
 
 def simulate(config: InfraslamConfig, out_dir: Path, seed: int) -> SimResult:
     """Simulate the mission of ``config.sim`` with ``seed`` into ``out_dir`` (see module doc)."""
-    started = time.perf_counter()
+    started, cpu_started = time.perf_counter(), time.process_time()
     out_dir = Path(out_dir)
     sim = config.sim
     world = build_world(sim.world, seed)
@@ -243,7 +250,9 @@ def simulate(config: InfraslamConfig, out_dir: Path, seed: int) -> SimResult:
         if suite is not None:
             previews += suite.previews(out_dir / "preview")
     stats = (
-        {} if suite is None else {n: _rate(s.frames, s.seconds) for n, s in suite.stats().items()}
+        {}
+        if suite is None
+        else {n: _rate(s.frames, s.seconds, s.cpu_seconds) for n, s in suite.stats().items()}
     )
     result = SimResult(
         out_dir=out_dir,
@@ -256,6 +265,7 @@ def simulate(config: InfraslamConfig, out_dir: Path, seed: int) -> SimResult:
         distance_m=nav.truth.path_length_m(),
         dr_final_error_percent=nav.final_error_percent_of_distance(),
         wall_time_s=time.perf_counter() - started,
+        cpu_time_s=time.process_time() - cpu_started,
         message_counts=dict(sorted(message_counts.items())),
         observation_counts=dict(sorted(observation_counts.items())),
         sensor_stats=stats,

@@ -134,7 +134,7 @@ class AssociationConfig(BaseModel):
         0.03, gt=0.0, description="a run's direction sigma never drops below this in gating, rad"
     )
     pipe_max_gap_m: float = Field(
-        2.0,
+        1.0,
         ge=0.0,
         description="largest gap along the axis between a pipe observation and its run, m",
     )

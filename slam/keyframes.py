@@ -52,6 +52,7 @@ class Keyframer:
         self._stamps: list[int] = [int(stamp0_ns)]
         self._poses: list[np.ndarray] = [np.asarray(world_T_body0, dtype=float)]
         self.keyframes: list[Keyframe] = [Keyframe(0, int(stamp0_ns), self._poses[0])]
+        self._keyframe_stamps: list[int] = [int(stamp0_ns)]
         self._edge_covariances: list[np.ndarray] = []  # edge i joins keyframe i and i + 1
         self._open_covariance = np.zeros((6, 6))
 
@@ -87,6 +88,7 @@ class Keyframer:
         current = Keyframe(len(self.keyframes), int(odometry.end_ns), pose)
         edge = KeyframeEdge(last, current, delta, self._open_covariance)
         self.keyframes.append(current)
+        self._keyframe_stamps.append(current.stamp_ns)
         self._edge_covariances.append(self._open_covariance)
         self._open_covariance = np.zeros((6, 6))
         return edge
@@ -106,8 +108,7 @@ class Keyframer:
 
     def attach(self, stamp_ns: int) -> tuple[Keyframe, np.ndarray, np.ndarray]:
         """The keyframe nearest ``stamp_ns``, ``keyframe_T_body`` then, and its covariance."""
-        stamps = [kf.stamp_ns for kf in self.keyframes]
-        i = bisect.bisect_right(stamps, stamp_ns)
+        i = bisect.bisect_right(self._keyframe_stamps, stamp_ns)
         # Candidates: the keyframe before the stamp and the one after it (if made yet).
         before = self.keyframes[max(i - 1, 0)]
         after = self.keyframes[i] if 0 < i < len(self.keyframes) else None

@@ -470,6 +470,7 @@ class Backend:
             run = self.associator.new_run(samples_world, covs_world, item.frame)
         assert isinstance(run, RunTrack)
         run.extend(samples_world)
+        _close_ends(run, item.observation, samples_world)
         # Pipes correct the vehicle only across their axis: no PCM, gating alone decides.
         self._route(run, item, None, np.zeros((3, 3)))
         if run.confirmed:
@@ -567,9 +568,9 @@ class Backend:
                 continue
             s_node = float((node.p_world - run.point_world) @ run.direction_world)
             high = abs(s_node - run.s_max) < abs(s_node - run.s_min)
+            if int(high) in run.nodes.values():
+                continue  # that end already has its node
             run.nodes[node.id] = int(high)
-            run.high_closed |= high
-            run.low_closed |= not high
             self.graph.add(
                 factors.node_on_line_factor(
                     node.key, run.key, self.config.factors.node_on_line_sigma_m
@@ -781,6 +782,19 @@ class _Estimate:
     def plane(self, track: PlaneTrack) -> tuple[np.ndarray, float, np.ndarray | None]:
         normal, distance = factors.plane_parts(self.backend._value(track.key))
         return normal, distance, self._marginal(track.key)
+
+
+def _close_ends(run: RunTrack, observation: LandmarkObservation, samples_world: np.ndarray) -> None:
+    """Mark the ends of ``run`` where ``observation`` saw a real end (not one cut by its view)."""
+    assert isinstance(observation, PipeObservation)
+    for end, sample in zip(observation.ends, samples_world[[0, -1]], strict=True):
+        if end == PipeEnd.CUT:
+            continue
+        s_end = float((sample - run.point_world) @ run.direction_world)
+        if abs(s_end - run.s_max) < abs(s_end - run.s_min):
+            run.high_closed = True
+        else:
+            run.low_closed = True
 
 
 def _subtype(observation: PointObservation) -> str | None:

@@ -112,16 +112,32 @@ def test_mcap_decodes_with_rosbags(run):
     assert any(label is not None for frame in frames for label in decode_labels(frame))
 
 
+def _sensor_messages(path) -> list[tuple[str, int, bytes]]:
+    with path.open("rb") as handle:
+        return [
+            (channel.topic, message.log_time, message.data)
+            for _, channel, message in make_reader(handle).iter_messages()
+            if not channel.topic.startswith(("/nav", "/sim/ground_truth", "/sim/oracle"))
+        ]
+
+
 def test_sensor_suite_messages_are_written_when_enabled(tmp_path):
     cfg = _config()
     cfg.sim.duration_s = 0.5
     cfg.sim.sensors.enabled = True
+    assert cfg.sim.sensors.workers == 2
     result = simulate(cfg, tmp_path / "s", seed=1)
     topics = InfraslamConfig().mission.topics
     with Mission(result.mission_path) as mission:
         types = {t.name: t.msgtype for t in mission.topics() if t.count}
     assert types[topics.stereo_cloud] == "sensor_msgs/msg/PointCloud2"
     assert types[topics.sonar_image] == "marine_acoustic_msgs/msg/ProjectedSonarImage"
+    # Rendering in worker processes or in this one writes the same recording.
+    cfg.sim.sensors.workers = 0
+    single = simulate(cfg, tmp_path / "one", seed=1)
+    parallel_messages = _sensor_messages(result.mission_path)
+    assert len(parallel_messages) == 2 + 2 * 3  # stereo at 0 s, sonar at 0, 0.2 and 0.4 s
+    assert parallel_messages == _sensor_messages(single.mission_path)
 
 
 # ------------------------------------------------------------------------------ faults

@@ -296,3 +296,30 @@ def test_every_message_survives_cdr_serialization(layout):
                 )
             seen.add(topic)
     assert seen == {topic for topic, _ in suite.connections()}
+
+
+def test_a_frame_does_not_depend_on_the_frames_rendered_before_it(layout):
+    """Each frame draws its noise and faults from its own stream, so neither the order of
+    rendering nor the process that renders it can change a recording."""
+    cfg = _config("stereo", "sonar")
+    cfg.sim.faults.jitter.enabled = True
+    stamps = np.arange(4) * 300_000_000
+    poses = np.stack([_pose(1.0 + 0.12 * k, 0.0, -18.0) for k in range(4)])
+    in_order = SensorSuite(layout.map, layout.seabed, cfg, np.random.default_rng(3))
+    tasks = in_order.schedule(stamps, poses)
+    assert [(t.slot, t.index) for t in tasks] == [(0, 0), (1, 0), (1, 1), (1, 2), (1, 3)]
+    forward = [in_order.frame(task) for task in tasks]
+    other = SensorSuite(layout.map, layout.seabed, cfg, np.random.default_rng(3))
+    backward = [other.frame(task) for task in reversed(tasks)][::-1]
+    for a, b in zip(forward, backward, strict=True):
+        assert a.rendered and a.records == b.records and a.copies == b.copies
+    # The header stamps were jittered (the faults stream is in use) ...
+    store = typestore()
+    sonar_topic = cfg.mission.topics.sonar_image
+    message = store.deserialize_cdr(
+        dict(forward[2].records)[sonar_topic], "marine_acoustic_msgs/msg/ProjectedSonarImage"
+    )
+    assert message.header.stamp.sec * 10**9 + message.header.stamp.nanosec != tasks[2].stamp_ns
+    # ... and another seed gives other noise.
+    reseeded = SensorSuite(layout.map, layout.seabed, cfg, np.random.default_rng(4))
+    assert reseeded.frame(tasks[1]).records != forward[1].records

@@ -17,6 +17,8 @@ from collections import deque
 from collections.abc import Iterator, Sequence
 from concurrent.futures import Future, ProcessPoolExecutor
 
+import numpy as np
+
 from landmarks.types import LandmarkMap
 from sim.layout import Seabed, stream
 from sim.sensors.suite import FrameTask, SensorFrame, SensorSuite
@@ -30,6 +32,10 @@ _worker_suite: SensorSuite | None = None  # the world of this worker process
 def _start_worker(gt_map: LandmarkMap, seabed: Seabed, cfg: InfraslamConfig, seed: int) -> None:
     global _worker_suite
     _worker_suite = SensorSuite(gt_map, seabed, cfg, stream(seed, "sensors"))
+    if not _worker_suite.world.scene.empty:
+        # open3d builds Embree's BVH at the first query: build it now, so that the frame
+        # timings are rendering only.
+        _worker_suite.world.scene.cast(np.zeros(3), np.array([[0.0, 0.0, -1.0]]))
 
 
 def _render_in_worker(task: FrameTask) -> SensorFrame:

@@ -107,16 +107,19 @@ class LabelledScene:
     def occluded(self, points: np.ndarray, targets: np.ndarray, margin: float = 1e-3) -> np.ndarray:
         """Mask of ``points`` (N, 3) whose straight line to ``targets`` ((N, 3) or (3,)) is
         blocked (the first and last ``margin`` metres are ignored)."""
-        points = np.asarray(points, np.float64)
-        delta = np.broadcast_to(np.asarray(targets, np.float64), points.shape) - points
-        length = np.linalg.norm(delta, axis=1)
-        unit = delta / np.maximum(length, 1e-9)[:, None]
         if self.empty or len(points) == 0:
             return np.zeros(len(points), bool)
-        # Unnormalised directions spanning the segment make t = 1 the far end for every ray
-        # (open3d takes one scalar tfar).
-        span = delta - 2.0 * margin * unit
-        rays = np.concatenate([points + margin * unit, span], axis=1).astype(np.float32)
+        # float32 throughout: it is what Embree takes, and halves the work on large batches.
+        rays = np.empty((len(points), 6), np.float32)
+        start, span = rays[:, :3], rays[:, 3:]
+        start[:] = points
+        np.subtract(np.asarray(targets, np.float32), start, out=span)
+        length = np.sqrt(np.einsum("ij,ij->i", span, span))
+        # Skip ``margin`` at both ends; the unnormalised direction spanning the rest makes
+        # t = 1 the far end for every ray (open3d takes one scalar tfar).
+        step = (np.float32(margin) / np.maximum(length, np.float32(1e-9)))[:, None] * span
+        start += step
+        span -= 2.0 * step
         result = self._scene.test_occlusions(
             o3d.core.Tensor(rays), tnear=0.0, tfar=1.0, nthreads=self._threads
         )

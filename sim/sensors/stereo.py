@@ -104,9 +104,9 @@ class StereoSensor(SimSensor):
         # occlusion tests in one batch.
         right_world = origin + rotation[:, 0] * cfg.baseline_m
         lamp_world = transform_points(world_T_sensor, np.asarray(cfg.light_position_m)[None])[0]
-        targets = np.repeat(np.stack([right_world, lamp_world]), len(idx), axis=0)
-        blocked = self.world.scene.occluded(np.tile(hits.points[idx], (2, 1)), targets)
-        idx = idx[~(blocked[: len(idx)] | blocked[len(idx) :])]
+        scene = self.world.scene
+        surface = hits.points[idx]
+        idx = idx[~(scene.occluded(surface, right_world) | scene.occluded(surface, lamp_world))]
         if len(idx) < cfg.min_points:
             return None
         depth = depth_all[idx]

@@ -50,6 +50,7 @@ class SensorStats:
     calls: int = 0  # frames attempted (due by the schedule)
     frames: int = 0  # frames published
     seconds: float = 0.0  # wall time spent rendering
+    cpu_seconds: float = 0.0  # CPU time of the rendering process spent on it
 
     @property
     def frames_per_second(self) -> float:
@@ -77,6 +78,7 @@ class SensorFrame:
     interest: float
     preview: Any  # None unless the frame beat the best its renderer had produced
     seconds: float  # rendering time
+    cpu_seconds: float  # CPU time of the rendering
     rendered: bool  # False where the sensor saw nothing of its world
 
 
@@ -165,23 +167,25 @@ class SensorSuite:
         slot.due += 1
         return slot.due - 1
 
-    def _render(self, task: FrameTask) -> tuple[Rendered | None, float]:
-        """Render one frame; returns it (label messages only when enabled) and the seconds."""
+    def _render(self, task: FrameTask) -> tuple[Rendered | None, float, float]:
+        """Render one frame; returns it (label messages only when enabled), the seconds and
+        the CPU seconds it took."""
         slot = self._slots[task.slot]
         slot.sensor.begin_frame(task.index)
-        started = time.perf_counter()
+        started, cpu_started = time.perf_counter(), time.process_time()
         rendered = slot.sensor.render(
             np.asarray(task.world_T_body) @ slot.base_T_sensor, int(task.stamp_ns)
         )
-        seconds = time.perf_counter() - started
+        seconds, cpu = time.perf_counter() - started, time.process_time() - cpu_started
         if rendered is not None and not self.labels:
             rendered.messages = [
                 m for m in rendered.messages if not m[0].startswith(LABEL_TOPIC_PREFIX)
             ]
-        return rendered, seconds
+        return rendered, seconds, cpu
 
-    def _account(self, slot: _Slot, rendered: bool, seconds: float) -> None:
+    def _account(self, slot: _Slot, rendered: bool, seconds: float, cpu: float) -> None:
         slot.stats.seconds += seconds
+        slot.stats.cpu_seconds += cpu
         slot.stats.calls += 1
         slot.stats.frames += int(rendered)
 
@@ -196,8 +200,8 @@ class SensorSuite:
             frame = self._due(slot, stamp_ns)
             if frame is None:
                 continue
-            rendered, seconds = self._render(FrameTask(stamp_ns, index, frame, world_T_body))
-            self._account(slot, rendered is not None, seconds)
+            rendered, seconds, cpu = self._render(FrameTask(stamp_ns, index, frame, world_T_body))
+            self._account(slot, rendered is not None, seconds, cpu)
             if rendered is None:
                 continue
             self._keep_preview(slot, rendered.preview, rendered.interest)
@@ -221,40 +225,33 @@ class SensorSuite:
         serialised. One frame (a cloud and its labels, an image and its camera info) is
         dropped, duplicated or re-stamped as a whole."""
         slot = self._slots[task.slot]
-        rendered, seconds = self._render(task)
+        rendered, seconds, cpu = self._render(task)
         if rendered is None:
-            return SensorFrame(task, 0, [], 0.0, None, seconds, False)
+            return SensorFrame(task, 0, [], 0.0, None, seconds, cpu, False)
         faults_rng = np.random.default_rng(
             frame_seed(slot.sensor.seed_sequence, task.index, FAULTS_KEY)
         )
         faults = FrameFaults(self.faults, faults_rng)
         stamp = faults.stamp(task.stamp_ns)
         copies = faults.copies()
-        store = typestore(2)
-        records = [
-            (
-                topic,
-                bytes(
-                    store.serialize_cdr(
-                        m if stamp == task.stamp_ns else restamped(m, stamp), msgtype
-                    )
-                ),
-            )
-            for topic, msgtype, m in rendered.messages
-        ]
+        messages = rendered.messages
+        if stamp != task.stamp_ns:
+            messages = [(topic, msgtype, restamped(m, stamp)) for topic, msgtype, m in messages]
+        serialize = typestore(2).serialize_cdr
+        records = [(topic, bytes(serialize(m, msgtype))) for topic, msgtype, m in messages]
         preview = None
         if rendered.interest > slot.offered:  # see ``absorb``
             slot.offered = rendered.interest
             preview = rendered.preview
-        return SensorFrame(task, copies, records, rendered.interest, preview, seconds, True)
+        return SensorFrame(task, copies, records, rendered.interest, preview, seconds, cpu, True)
 
     def absorb(self, frame: SensorFrame) -> SensorFrame:
-        """Account a frame from ``frame`` (of this suite or a copy in another process), in
-        plan order; returns it. A renderer returns a preview only when it beats its own best
+        """Account a rendered frame (made by this suite or by a copy of it in another process),
+        in plan order; returns it. A renderer returns a preview only when it beats its own best
         so far and each renderer sees its frames in plan order, so the first of the most
         interesting frames always arrives with its preview, whatever the schedule."""
         slot = self._slots[frame.task.slot]
-        self._account(slot, frame.rendered, frame.seconds)
+        self._account(slot, frame.rendered, frame.seconds, frame.cpu_seconds)
         if frame.preview is not None:
             self._keep_preview(slot, frame.preview, frame.interest)
         return frame
