@@ -4,15 +4,16 @@ wall time of a whole mission (``infraslam simulate``).
     .venv/bin/python benchmarks/simulator.py                       # the default mission, table
     .venv/bin/python benchmarks/simulator.py --duration 60 --json  # one JSON object
     .venv/bin/python benchmarks/simulator.py --no-sensors          # navigation and oracle only
+    .venv/bin/python benchmarks/simulator.py --workers 0           # render in the main process
 
 Rows: ``sensor:<name>`` (ray-cast rendering, sim/sensors, in the ``sim.sensors.workers``
 processes) and ``oracle:<name>`` (ground-truth observations, sim/oracle.py, in the main
 process): frames made, seconds spent, CPU milliseconds per frame, frames per second of the
 time spent. ``navigation_s`` is the world, trajectory and navigation simulation; ``wall_s`` the
-whole run including writing the MCAP and previews; ``cpu_s`` the main process's CPU time plus
-the workers' rendering CPU; ``realtime_factor`` vehicle seconds per wall second. The machine's
-load average is printed with the figures: on a shared machine wall times follow the load, CPU
-times much less.
+whole run including writing the MCAP and previews; ``cpu_s`` the CPU time of the main process
+and of the sensor workers (their start included); ``realtime_factor`` vehicle seconds per wall
+second. The machine's load average is printed with the figures: on a shared machine wall times
+follow the load, CPU times much less.
 """
 
 from __future__ import annotations
@@ -53,14 +54,13 @@ def main() -> None:
         result = simulate(cfg, Path(folder), args.seed)
     rows = {f"sensor:{name}": stats for name, stats in result.sensor_stats.items()}
     rows |= {f"oracle:{name}": stats for name, stats in result.oracle_stats.items()}
-    render_cpu = sum(stats["cpu_seconds"] for stats in result.sensor_stats.values())
     summary = {
         "seed": args.seed,
         "workers": cfg.sim.sensors.workers if cfg.sim.sensors.enabled else 0,
         "load_average_1min": [round(load_before[0], 2), round(os.getloadavg()[0], 2)],
         "vehicle_s": round(result.duration_s, 3),
         "wall_s": round(result.wall_time_s, 3),
-        "cpu_s": round(result.cpu_time_s + render_cpu, 3),
+        "cpu_s": round(result.cpu_time_s, 3),
         "navigation_s": round(result.navigation_s, 3),
         "realtime_factor": round(result.duration_s / result.wall_time_s, 2),
         "messages": sum(result.message_counts.values()),

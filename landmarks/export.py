@@ -101,21 +101,11 @@ def sigma_m(covariance: np.ndarray | None) -> float | None:
     return None if covariance is None else float(np.sqrt(np.trace(covariance)))
 
 
-def panel_axes(panel: NetPanel) -> tuple[np.ndarray, np.ndarray]:
-    """The in-plane unit axes (u, v) of a panel's extent (see the module docstring)."""
-    normal = np.asarray(panel.normal_world, float)
-    normal = normal / np.linalg.norm(normal)
-    helper = np.array([0.0, 0.0, 1.0]) if abs(normal[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
-    u = np.cross(normal, helper)
-    u /= np.linalg.norm(u)
-    return u, np.cross(normal, u)
-
-
 def panel_corners(panel: NetPanel) -> np.ndarray | None:
     """(4, 3) corners of a panel with a known extent, counter-clockwise about its normal."""
     if panel.center_world is None or panel.size_m is None:
         return None
-    u, v = panel_axes(panel)
+    u, v = panel.axes_world()
     half_w, half_h = panel.size_m[0] / 2.0, panel.size_m[1] / 2.0
     center = np.asarray(panel.center_world, float)
     return np.array([center + su * half_w * u + sv * half_h * v
@@ -267,7 +257,7 @@ def map_cloud(landmark_map: LandmarkMap, step_m: float = 0.05) -> tuple[np.ndarr
     for panel in landmark_map.planes:
         if panel.size_m is None or panel.center_world is None:
             continue
-        u, v = panel_axes(panel)
+        u, v = panel.axes_world()
         su = np.arange(-panel.size_m[0] / 2, panel.size_m[0] / 2 + 1e-9, 4 * step_m)
         sv = np.arange(-panel.size_m[1] / 2, panel.size_m[1] / 2 + 1e-9, 4 * step_m)
         grid_u, grid_v = (g.reshape(-1, 1) for g in np.meshgrid(su, sv))

@@ -160,6 +160,19 @@ class NetPanel:
     center_world: np.ndarray | None = None
     size_m: tuple[float, float] | None = None
 
+    def axes_world(self) -> tuple[np.ndarray, np.ndarray]:
+        """The in-panel unit axes ``u`` (width) and ``v`` (height), with ``u x v = normal``.
+
+        ``u`` is horizontal (``z_up x normal``) unless the panel is nearly horizontal, where
+        ``x x normal`` is used instead; ``size_m`` is measured along these axes.
+        """
+        normal = _vec(self.normal_world)
+        normal = normal / np.linalg.norm(normal)
+        reference = np.array([0.0, 0.0, 1.0]) if abs(normal[2]) < 0.9 else np.array([1.0, 0, 0])
+        u = np.cross(reference, normal)
+        u /= np.linalg.norm(u)
+        return u, np.cross(normal, u)
+
     def to_json(self) -> dict[str, Any]:
         """The JSON object of this panel."""
         return {

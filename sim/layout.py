@@ -46,8 +46,6 @@ from frontends.observations import PipeEnd, PointKind
 from landmarks.types import LandmarkMap, MapPoint, NetPanel, PipeRun
 from sim.config import WorldConfig
 
-Z_UP = np.array([0.0, 0.0, 1.0])
-
 
 def stream(seed: int, name: str) -> np.random.Generator:
     """An independent random stream per subsystem, so switching one part on or off (a fault,
@@ -101,14 +99,6 @@ class World:
             if run.id == run_id:
                 return run
         raise KeyError(f"ground truth has no pipe run {run_id!r}")
-
-
-def panel_axes(panel: NetPanel) -> tuple[np.ndarray, np.ndarray]:
-    """The in-panel unit axes ``u`` (width) and ``v`` (height) of a net panel."""
-    normal = np.asarray(panel.normal_world, dtype=float)
-    u = np.cross(Z_UP, normal)
-    u /= np.linalg.norm(u)
-    return u, np.cross(normal, u)
 
 
 def inside_pipe(run: PipeRun, p_world: np.ndarray, margin_m: float = 0.0) -> np.ndarray:
@@ -295,7 +285,7 @@ def _net(
     panel = NetPanel(
         "panel-0", normal, float(normal @ center), center_world=center, size_m=(width, height)
     )
-    u, v = panel_axes(panel)
+    u, v = panel.axes_world()
     holes: list[MapPoint] = []
     for index in range(net.hole_count):
         diameter = float(rng.uniform(*net.hole_diameter_m))
@@ -400,7 +390,7 @@ def _rocks(
             _segment_distance_xy(xy[None], r.p0_world, r.p1_world)[0] < clear + r.diameter_m / 2
             for r in runs
         )
-        u, _ = panel_axes(panel)
+        u, _ = panel.axes_world()
         half = panel.size_m[0] / 2 * u[:2]
         near_net = (
             _segment_distance_xy(

@@ -61,7 +61,7 @@ class SimResult:
     distance_m: float
     dr_final_error_percent: float
     wall_time_s: float
-    cpu_time_s: float  # of the simulating process (sensor workers report theirs per sensor)
+    cpu_time_s: float  # of the simulating process and its sensor workers
     message_counts: dict[str, int] = field(default_factory=dict)
     observation_counts: dict[str, int] = field(default_factory=dict)
     sensor_stats: dict[str, dict[str, float]] = field(default_factory=dict)
@@ -265,7 +265,9 @@ def simulate(config: InfraslamConfig, out_dir: Path, seed: int) -> SimResult:
         distance_m=nav.truth.path_length_m(),
         dr_final_error_percent=nav.final_error_percent_of_distance(),
         wall_time_s=time.perf_counter() - started,
-        cpu_time_s=time.process_time() - cpu_started,
+        cpu_time_s=time.process_time()
+        - cpu_started
+        + (0.0 if suite is None else sum(suite.worker_cpu.values())),
         message_counts=dict(sorted(message_counts.items())),
         observation_counts=dict(sorted(observation_counts.items())),
         sensor_stats=stats,

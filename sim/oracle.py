@@ -36,7 +36,7 @@ from frontends.observations import (
 )
 from landmarks.types import MapPoint, NetPanel
 from sim.config import OracleConfig, OracleSensorConfig
-from sim.layout import World, inside_pipe, panel_axes
+from sim.layout import World, inside_pipe
 
 ORACLE_SENSORS = ("stereo", "sonar", "camera", "lidar")
 _VISIBILITY_STEP_M = 0.02
@@ -460,7 +460,7 @@ def _panel_hits(panel: NetPanel, origin: np.ndarray, directions: np.ndarray) -> 
         distance = (panel.distance_m - panel.normal_world @ origin) / along
     distance = np.where(np.abs(along) > 1e-9, distance, np.inf)
     hit = origin + np.where(np.isfinite(distance), distance, 0.0)[:, None] * directions
-    u, v = panel_axes(panel)
+    u, v = panel.axes_world()
     offset = hit - panel.center_world
     width, height = panel.size_m
     inside = (np.abs(offset @ u) <= width / 2) & (np.abs(offset @ v) <= height / 2) & (distance > 0)

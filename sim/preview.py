@@ -12,7 +12,7 @@ from matplotlib.patches import Circle
 
 from eval.trajectory import Trajectory
 from frontends.observations import PointKind
-from sim.layout import World, panel_axes
+from sim.layout import World
 from slam.runfolder import atomic_write_bytes
 
 _MARKERS = {
@@ -72,7 +72,7 @@ def world_preview(world: World, truth: Trajectory, dead_reckoning: Trajectory, p
                 linewidths=0.5,
             )
     for panel in world.map.planes:
-        u, _ = panel_axes(panel)
+        u, _ = panel.axes_world()
         ends = np.array(
             [
                 panel.center_world - u * panel.size_m[0] / 2,

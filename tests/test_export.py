@@ -104,9 +104,9 @@ def test_geojson_with_origin_and_bad_format(tmp_path, landmark_map):
 def test_panel_corners_horizontal_panel():
     corners = panel_corners(NetPanel("p", np.array([0, 0, 2.0]), 2.0,
                                      center_world=np.array([0, 0, 1.0]), size_m=(2.0, 1.0)))
-    # Horizontal: u = z x east = north (width), v = z x north = west (height).
-    assert np.allclose(corners[0], [0.5, -1.0, 1.0])
-    assert np.allclose(corners[2], [-0.5, 1.0, 1.0])
+    # Horizontal (NetPanel.axes_world): u = east x z = south (width), v = z x south = east.
+    assert np.allclose(corners[0], [-0.5, 1.0, 1.0])
+    assert np.allclose(corners[2], [0.5, -1.0, 1.0])
 
 
 def test_export_command(tmp_path, landmark_map):

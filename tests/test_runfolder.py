@@ -39,3 +39,12 @@ def test_json_refuses_nan(tmp_path):
 def test_mission_name():
     assert mission_name("/data/sim11/mission.mcap") == "sim11"
     assert mission_name("/data/dive 3.bag") == "dive_3"
+
+
+def test_atomic_write_gives_ordinary_permissions(tmp_path):
+    import os
+
+    target = atomic_write_json(tmp_path / "m.json", {"a": 1})
+    umask = os.umask(0)
+    os.umask(umask)
+    assert target.stat().st_mode & 0o777 == 0o666 & ~umask

@@ -11,7 +11,7 @@ import pytest
 from frontends.observations import PipeEnd, PointKind
 from landmarks.types import LandmarkMap
 from sim.config import SimConfig
-from sim.layout import build_world, inside_pipe, panel_axes
+from sim.layout import build_world, inside_pipe
 from sim.vehicle import fly
 
 END_OF_KIND = {
@@ -87,7 +87,7 @@ def test_valves_holes_and_defects_carry_their_attributes(world):
         for key in ("axis_world", "handle_world"):
             assert np.linalg.norm(valve.attributes[key]) == pytest.approx(1.0)
     panel = world.map.planes[0]
-    u, v = panel_axes(panel)
+    u, v = panel.axes_world()
     assert abs(u @ panel.normal_world) < 1e-12 and v[2] == pytest.approx(1.0)
     for hole in world.map.points_of("hole"):
         assert panel.normal_world @ hole.p_world == pytest.approx(panel.distance_m)

@@ -20,6 +20,7 @@ the recording does not depend on which process rendered what.
 
 from __future__ import annotations
 
+import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -80,6 +81,7 @@ class SensorFrame:
     seconds: float  # rendering time
     cpu_seconds: float  # CPU time of the rendering
     rendered: bool  # False where the sensor saw nothing of its world
+    process: tuple[int, float]  # the rendering process: pid, its CPU seconds so far
 
 
 @dataclass
@@ -102,6 +104,7 @@ class SensorSuite:
         sensors_cfg = cfg.sim.sensors
         self.labels = sensors_cfg.labels
         self.faults = cfg.sim.faults
+        self.worker_cpu: dict[int, float] = {}  # CPU seconds of each worker process that rendered
         self._slots: list[_Slot] = []
         if not sensors_cfg.enabled:
             return
@@ -227,7 +230,9 @@ class SensorSuite:
         slot = self._slots[task.slot]
         rendered, seconds, cpu = self._render(task)
         if rendered is None:
-            return SensorFrame(task, 0, [], 0.0, None, seconds, cpu, False)
+            return SensorFrame(
+                task, 0, [], 0.0, None, seconds, cpu, False, (os.getpid(), time.process_time())
+            )
         faults_rng = np.random.default_rng(
             frame_seed(slot.sensor.seed_sequence, task.index, FAULTS_KEY)
         )
@@ -243,7 +248,17 @@ class SensorSuite:
         if rendered.interest > slot.offered:  # see ``absorb``
             slot.offered = rendered.interest
             preview = rendered.preview
-        return SensorFrame(task, copies, records, rendered.interest, preview, seconds, cpu, True)
+        return SensorFrame(
+            task,
+            copies,
+            records,
+            rendered.interest,
+            preview,
+            seconds,
+            cpu,
+            True,
+            (os.getpid(), time.process_time()),
+        )
 
     def absorb(self, frame: SensorFrame) -> SensorFrame:
         """Account a rendered frame (made by this suite or by a copy of it in another process),
@@ -252,6 +267,9 @@ class SensorSuite:
         interesting frames always arrives with its preview, whatever the schedule."""
         slot = self._slots[frame.task.slot]
         self._account(slot, frame.rendered, frame.seconds, frame.cpu_seconds)
+        pid, cpu = frame.process
+        if pid != os.getpid():
+            self.worker_cpu[pid] = max(self.worker_cpu.get(pid, 0.0), cpu)
         if frame.preview is not None:
             self._keep_preview(slot, frame.preview, frame.interest)
         return frame

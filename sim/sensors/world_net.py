@@ -12,7 +12,6 @@ import numpy as np
 
 from frontends.observations import PointKind
 from landmarks.types import LandmarkMap, NetPanel
-from sim.layout import panel_axes
 from sim.sensors.meshes import Mesh
 from sim.sensors.vectors import rotate
 
@@ -22,7 +21,7 @@ def panel_frame(panel: NetPanel) -> tuple[np.ndarray, np.ndarray, np.ndarray, np
     defines them) and its unit normal."""
     if panel.center_world is None:
         raise ValueError(f"net panel {panel.id!r}: center_world is needed to build its mesh")
-    u, v = panel_axes(panel)
+    u, v = panel.axes_world()
     return np.asarray(panel.center_world, float), u, v, np.cross(u, v)
 
 
