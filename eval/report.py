@@ -286,9 +286,17 @@ def _map_section(data: RunData) -> str:
     if data.ground_truth_map is None:
         parts.append('<p class="note">no ground-truth map given: no map accuracy</p>')
         return "\n".join(parts)
-    parts.append("<p>The estimated map is compared with the ground truth in the frame it was "
-                 "estimated in, without the trajectory alignment (as in metrics.json): a SLAM "
-                 "frame offset counts as map error.</p>")
+    # Compare in the same gauge as metrics.json: the run records the alignment it applied.
+    alignment = data.metrics.get("map_alignment")
+    if alignment:
+        estimate = transform_map(estimate, np.asarray(alignment["ref_T_est"]), alignment["scale"])
+        parts.append("<p>The estimated map is compared with the ground truth after the "
+                     f"alignment recorded in metrics.json (map_alignment, from "
+                     f"{html.escape(str(alignment['from']))}), as metrics.json does.</p>")
+    else:
+        parts.append("<p>The estimated map is compared with the ground truth in the frame it "
+                     "was estimated in, without alignment: a frame offset counts as map "
+                     "error.</p>")
     result = evaluate_map(estimate, data.ground_truth_map, data.config)
     parts += _point_tables(result["map"])
     if "pipes" in result:

@@ -576,6 +576,9 @@ def demo_command(
         )
     products = sorted(p.name for p in run.run_dir.iterdir() if not p.name.startswith("."))
     typer.echo(f"run folder {run.run_dir}: {', '.join(products)}")
+    if (run.run_dir / "report.html").is_file():
+        typer.echo(f"report: {run.run_dir / 'report.html'}")
+        typer.echo(f"view the recording with: rerun {run.run_dir / 'recording.rrd'}")
     typer.echo(
         "not in this demo yet: SLAM from the sensor frontends' own detections "
         "(run `infraslam run OUT/sim/mission.mcap --frontends sensors` to try the ones that "

@@ -1073,7 +1073,30 @@ def _write_outputs(
             "isam2_batch_cost_gap": gap,
         }
     atomic_write_json(out / "metrics.json", metrics)
+    _write_products(out, config, {"gt": gt, "dr": dr, "slam": slam}, estimated_map, gt_map)
     return metrics
+
+
+def _write_products(
+    out: Path,
+    config: InfraslamConfig,
+    trajectories: dict[str, Trajectory | None],
+    estimated_map: LandmarkMap,
+    gt_map_path: Path,
+) -> None:
+    """The map exports, report.html and recording.rrd that ``config.output`` asks for."""
+    from eval.recording import write_recording
+    from eval.report import write_report
+    from landmarks.export import export_map
+
+    gt_map = LandmarkMap.load(gt_map_path) if gt_map_path.is_file() else None
+    if config.output.write_exports:
+        export_map(estimated_map, out)
+    if config.output.write_report:
+        write_report(out, gt_map, config.evaluation)
+    if config.output.write_recording:
+        present = {name: t for name, t in trajectories.items() if t is not None}
+        write_recording(out / "recording.rrd", present, estimated_map, gt_map)
 
 
 def evaluate_run(

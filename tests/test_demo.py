@@ -32,6 +32,11 @@ def test_demo_runs_end_to_end_and_slam_beats_dead_reckoning(tmp_path):
         "trajectory_slam.tum",
         "trajectory_dr.tum",
         "trajectory_gt.tum",
+        "report.html",
+        "recording.rrd",
+        "map.geojson",
+        "inventory.csv",
+        "map.ply",
     ):
         assert (run / name).is_file(), name
     metrics = json.loads((run / "metrics.json").read_text())
