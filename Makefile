@@ -38,7 +38,10 @@ lint: $(STAMP)
 	$(VENV)/bin/ruff check .
 
 bench: $(STAMP)
-	for b in benchmarks/*.py; do $(VENV)/bin/python $$b --quick || exit 1; done
+	$(VENV)/bin/python benchmarks/simulator.py
+	$(VENV)/bin/python benchmarks/backend.py --quick
+	$(VENV)/bin/python benchmarks/stereo.py --quick
+	$(VENV)/bin/python benchmarks/sonar.py --quick
 
 clean:
 	rm -rf $(VENV) build *.egg-info
