@@ -42,7 +42,7 @@ from eval.plots import (
     plot_runtime,
     plot_top_view,
 )
-from eval.summary import RUN_TRAJECTORY_FILES
+from eval.summary import RUN_TRAJECTORY_FILES, alignment_text
 from eval.sync import associate
 from eval.trajectory import NS_PER_S, Trajectory, read_trajectory
 from landmarks.types import LandmarkMap
@@ -158,15 +158,9 @@ def _evaluate_trajectories(data: RunData) -> tuple[dict[str, _Evaluated], list[s
     return results, problems
 
 
-def _alignment_text(metrics: TrajectoryMetrics) -> str:
-    alignment = metrics.alignment
-    scale = f", scale {alignment.scale:.4f}" if alignment.method == "sim3" else ""
-    return f"{alignment.method} on {alignment.n_used} poses{scale}"
-
-
 _TRAJECTORY_ROWS = (
     ("matched poses", lambda m: m.matched),
-    ("alignment", _alignment_text),
+    ("alignment", alignment_text),
     ("ATE rmse [m]", lambda m: m.ate.rmse),
     ("ATE mean [m]", lambda m: m.ate.mean),
     ("ATE median [m]", lambda m: m.ate.median),

@@ -35,14 +35,13 @@ class Row:
     key: str | None = None
 
 
-def _alignment_text(metrics: TrajectoryMetrics) -> str:
+def alignment_text(metrics: TrajectoryMetrics) -> str:
+    """How an estimate was aligned, for tables: method, poses used and Sim(3) scale."""
     alignment = metrics.alignment
-    text = alignment.method
-    if alignment.method == "sim3":
-        text += f" (scale {alignment.scale:.4f})"
-    if alignment.method != "none" and alignment.n_used < metrics.matched:
-        text += f" on the first {alignment.n_used} poses"
-    return text
+    if alignment.method == "none":
+        return "none"
+    scale = f" (scale {alignment.scale:.4f})" if alignment.method == "sim3" else ""
+    return f"{alignment.method}{scale} on {alignment.n_used} poses"
 
 
 def _drift(name: str) -> Callable[[TrajectoryMetrics], float | None]:
@@ -52,7 +51,7 @@ def _drift(name: str) -> Callable[[TrajectoryMetrics], float | None]:
 ROWS: tuple[Row, ...] = (
     Row("poses", lambda m: m.est_poses, "{:d}"),
     Row("matched", lambda m: m.matched, "{:d}"),
-    Row("alignment", _alignment_text, "{}"),
+    Row("alignment", alignment_text, "{}"),
     Row("distance [m]", lambda m: m.distance_m, "{:.2f}"),
     Row("ATE rmse [m]", lambda m: m.ate.rmse, key="ate_rmse"),
     Row("ATE mean [m]", lambda m: m.ate.mean, key="ate_mean"),
