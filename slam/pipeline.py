@@ -1056,7 +1056,8 @@ def _write_outputs(
         pairs = sorted(state.ground_truth, key=lambda pair: pair[0])
         gt = Trajectory(np.array([s for s, _ in pairs]), np.array([p for _, p in pairs]))
         atomic_write_text(out / "trajectory_gt.tum", format_tum(gt))
-    gt_map = mission_path.parent / "ground_truth" / "map.json"
+    gt_map_path = mission_path.parent / "ground_truth" / "map.json"
+    gt_map = LandmarkMap.load(gt_map_path) if gt_map_path.is_file() else None
     metrics.update(evaluate_run(slam, dr, gt, estimated_map, gt_map, config.evaluation))
     update_ms = np.asarray(backend.graph.update_ms)
     metrics["runtime"] = {
@@ -1082,14 +1083,13 @@ def _write_products(
     config: InfraslamConfig,
     trajectories: dict[str, Trajectory | None],
     estimated_map: LandmarkMap,
-    gt_map_path: Path,
+    gt_map: LandmarkMap | None,
 ) -> None:
     """The map exports, report.html and recording.rrd that ``config.output`` asks for."""
     from eval.recording import write_recording
     from eval.report import write_report
     from landmarks.export import export_map
 
-    gt_map = LandmarkMap.load(gt_map_path) if gt_map_path.is_file() else None
     if config.output.write_exports:
         export_map(estimated_map, out)
     if config.output.write_report:
@@ -1104,7 +1104,7 @@ def evaluate_run(
     dr: Trajectory,
     gt: Trajectory | None,
     estimated_map: LandmarkMap,
-    gt_map_path: Path,
+    gt_map: LandmarkMap | None,
     config: EvaluationConfig,
 ) -> dict[str, Any]:
     """Trajectory metrics (SLAM and DR against GT) and map metrics (against the GT map).
@@ -1122,9 +1122,9 @@ def evaluate_run(
             metrics["trajectory"][name] = {"ate_rmse_m": result.ate.rmse, **result.to_json()}
             if name == "slam":
                 ref_T_est, scale = result.alignment.rigid, result.alignment.scale
-    if gt_map_path.is_file():
+    if gt_map is not None:
         aligned = transform_map(estimated_map, ref_T_est, scale)
-        metrics.update(evaluate_map(aligned, LandmarkMap.load(gt_map_path), config))
+        metrics.update(evaluate_map(aligned, gt_map, config))
         aligned_by = "trajectory.slam" if "trajectory" in metrics else "none"
         metrics["map_alignment"] = {
             "from": aligned_by,
