@@ -9,9 +9,9 @@ from backend_scene import POINT_SIGMA_M, Scene, make_scene
 
 from eval.metrics import evaluate
 from frontends.observations import Odometry, PointKind, PointObservation
+from slam.backend import Backend, BackendResult
 from slam.backend_config import BackendConfig, KeyframeConfig
 from slam.keyframes import Keyframer
-from slam.pipeline import Backend, BackendResult
 
 
 def _feed(
