@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import json
 import os
-import subprocess
-import sys
+
+from conftest import run_cli
 
 
 def test_demo_runs_end_to_end_and_slam_beats_dead_reckoning(tmp_path):
@@ -14,13 +14,7 @@ def test_demo_runs_end_to_end_and_slam_beats_dead_reckoning(tmp_path):
         "INFRASLAM_SIM__DURATION_S": "60",
         "INFRASLAM_SIM__SENSORS__ENABLED": "false",
     }
-    result = subprocess.run(
-        [sys.executable, "-c", "from slam.cli import main; main()", "demo", "-o", str(tmp_path)],
-        capture_output=True,
-        text=True,
-        timeout=600,
-        env=env,
-    )
+    result = run_cli("demo", "-o", str(tmp_path), env=env, timeout_s=600)
     assert result.returncode == 0, result.stderr[-2000:]
     assert "SLAM/DR" in result.stdout
     assert "not in this demo yet" in result.stdout

@@ -3,26 +3,16 @@
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 
 import numpy as np
 import pytest
-from conftest import real_data
+from conftest import real_data, run_cli
 from scipy.spatial.transform import Rotation
 
 from eval.trajectory import NS_PER_S, Trajectory, format_trajectory
 
 STATS = {"rmse", "mean", "median", "std", "min", "max"}
 
-
-def _cli(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [sys.executable, "-c", "from slam.cli import main; main()", *args],
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
 
 
 def _path(n: int, seed: int, drift_per_step: float) -> Trajectory:
@@ -44,7 +34,7 @@ def _write(path, trajectory: Trajectory):
 
 def test_eval_json_has_every_key_and_reproduces_evo_on_kitti():
     folder = real_data("trajectories")
-    result = _cli(
+    result = run_cli(
         "eval", str(folder / "KITTI_00_gt.txt"), str(folder / "KITTI_00_ORB.txt"),
         "--format", "kitti", "--align", "se3", "--json",
     )
@@ -65,13 +55,13 @@ def test_eval_sim3_json_and_table_euroc_against_tum(tmp_path):
     est = _write(tmp_path / "est.tum", Trajectory(np.arange(600) * NS_PER_S // 10, half_scale))
     args = ("eval", str(ref), str(est), "--format", "euroc", "--est-format", "tum",
             "--align", "sim3", "--delta", "2", "--delta-unit", "m")
-    result = _cli(*args, "--json")
+    result = run_cli(*args, "--json")
     assert result.returncode == 0, result.stderr
     report = json.loads(result.stdout)
     assert report["alignment"] == "sim3" and 1.9 < report["scale"] < 2.1
     assert report["rpe"]["delta"] == 2.0 and report["rpe"]["delta_unit"] == "m"
     assert report["matched"] == 600 and report["drift"]["segments"] > 0  # 120 m: 100 m ones
-    table = _cli(*args)
+    table = run_cli(*args)
     assert table.returncode == 0, table.stderr
     assert "ATE rmse [m]" in table.stdout and "sim3 (scale" in table.stdout
 
@@ -99,7 +89,7 @@ def test_eval_errors_are_one_line(tmp_path, make, expected):
     else:
         late = _path(50, 1, 0.0)
         _write(est, Trajectory(late.stamps_ns + 1000 * NS_PER_S, late.poses))
-    result = _cli("eval", str(ref), str(est))
+    result = run_cli("eval", str(ref), str(est))
     assert result.returncode != 0
     assert result.stderr.strip().count("\n") == 0 and expected in result.stderr
 
@@ -108,18 +98,18 @@ def test_compare_prints_dr_and_slam_side_by_side(tmp_path):
     _write(tmp_path / "trajectory_gt.tum", _path(1200, 1, 0.0))
     _write(tmp_path / "trajectory_dr.tum", _path(1200, 1, 0.02))
     _write(tmp_path / "trajectory_slam.tum", _path(1200, 1, 0.002))
-    result = _cli("compare", str(tmp_path), "--json")
+    result = run_cli("compare", str(tmp_path), "--json")
     assert result.returncode == 0, result.stderr
     report = json.loads(result.stdout)
     assert report["gt"]["poses"] == 1200
     assert report["dr"]["alignment"] == report["slam"]["alignment"] == "se3"
     assert report["slam"]["ate"]["rmse"] < report["dr"]["ate"]["rmse"]
     assert 0.0 < report["slam_over_dr"]["ate_rmse"] < 1.0
-    table = _cli("compare", str(tmp_path))
+    table = run_cli("compare", str(tmp_path))
     assert table.returncode == 0, table.stderr
     header = table.stdout.splitlines()[1].split()
     assert header == ["metric", "GT", "DR", "SLAM", "SLAM/DR"]
     (tmp_path / "trajectory_slam.tum").unlink()
-    missing = _cli("compare", str(tmp_path))
+    missing = run_cli("compare", str(tmp_path))
     assert missing.returncode != 0 and "trajectory_slam.tum" in missing.stderr
     assert missing.stderr.strip().count("\n") == 0
