@@ -3,8 +3,11 @@
 Missions come from the simulator (``sim.mission.simulate``, oracle observations, sensor
 rendering off: the oracle does not depend on it). Prints a table; ``--json`` prints one object.
 
-    .venv/bin/python benchmarks/backend.py                 # everything (the 1-hour run is long)
+    .venv/bin/python benchmarks/backend.py                 # everything, with the 1-hour survey
     .venv/bin/python benchmarks/backend.py --quick --json  # without the 1-hour survey
+
+The 1-hour survey is long mostly before the backend: simulating an hour and decoding its
+recording take tens of minutes on two cores; ``--hour-s 600`` runs a shorter one.
 
 Targets: SLAM ATE <= 0.25 x DR ATE; valve/elbow/tee RMSE <= 5 cm; pipe direction <= 2 deg and
 length <= 3 cm; zero duplicates; iSAM2 cost within 1 % of the batch optimum; median iSAM2
@@ -114,7 +117,13 @@ def injected_wrong_association(config: InfraslamConfig, seed: int, work: Path) -
 
 
 def one_hour_survey(seed: int, duration_s: float, work: Path) -> dict[str, Any]:
-    """A long lawnmower over the pipe field (the survey lines repeated), oracle observations."""
+    """A long lawnmower over the pipe field (the survey lines repeated), oracle observations.
+
+    The simulator's default detector rates give about 14 observations a keyframe, so an hour
+    has about 51k observations rather than the issue's "about 30k": the row reports the
+    count as simulated. ``backend_cpu_s`` is the backend's process CPU time, which unlike
+    ``backend_s`` (wall) does not grow when other processes share the cores.
+    """
     config = load_config(None)
     trajectory = config.sim.trajectory
     repeats = max(1, int(duration_s / 180.0))
@@ -122,8 +131,10 @@ def one_hour_survey(seed: int, duration_s: float, work: Path) -> dict[str, Any]:
     trajectory.cross_x_m = list(trajectory.cross_x_m) * repeats
     config.sim.duration_s = duration_s
     config.backend.keyframes.distance_m = 0.4  # ~1 keyframe a second at survey speed
-    metrics = _run(config, seed, work, "hour")
-    row = _summary(metrics)
+    mission = _simulate(config.model_copy(deep=True), work / "sim_hour", seed)
+    run = run_mission(mission, config, work / "run_hour", progress=False)
+    row = _summary(run.metrics)
+    row["backend_cpu_s"] = None if run.result is None else run.result.backend_cpu_s
     row["peak_rss_gb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024**2
     return row
 
@@ -156,6 +167,7 @@ def _table(results: dict[str, Any]) -> str:
         add("1-hour survey keyframes", hour["keyframes"], "~3600", "{:d}")
         add("1-hour survey observations", hour["observations"], "~30000", "{:d}")
         add("1-hour survey backend (s)", hour["backend_s"], "<= 60", "{:.1f}")
+        add("1-hour survey backend CPU (s)", hour["backend_cpu_s"], "", "{:.1f}")
         add("1-hour survey peak RSS (GB)", hour["peak_rss_gb"], "<= 2", "{:.2f}")
         add("1-hour iSAM2 update median (ms)", hour["isam2_update_ms_median"], "<= 5", "{:.2f}")
         add("1-hour iSAM2 update p99 (ms)", hour["isam2_update_ms_p99"], "<= 50", "{:.2f}")

@@ -12,8 +12,9 @@ process): frames made, seconds spent, CPU milliseconds per frame, frames per sec
 time spent. ``navigation_s`` is the world, trajectory and navigation simulation; ``wall_s`` the
 whole run including writing the MCAP and previews; ``cpu_s`` the CPU time of the main process
 and of the sensor workers (their start included); ``realtime_factor`` vehicle seconds per wall
-second. The machine's load average is printed with the figures: on a shared machine wall times
-follow the load, CPU times much less.
+second; ``mission_mb`` the size of the (zstd-chunked) MCAP written. The machine's load
+average is printed with the figures: on a shared machine wall times follow the load, CPU times
+much less.
 """
 
 from __future__ import annotations
@@ -52,6 +53,7 @@ def main() -> None:
     load_before = os.getloadavg()
     with tempfile.TemporaryDirectory(prefix="simbench-") as folder:
         result = simulate(cfg, Path(folder), args.seed)
+        mission_mb = result.mission_path.stat().st_size / 1e6
     rows = {f"sensor:{name}": stats for name, stats in result.sensor_stats.items()}
     rows |= {f"oracle:{name}": stats for name, stats in result.oracle_stats.items()}
     summary = {
@@ -64,6 +66,7 @@ def main() -> None:
         "navigation_s": round(result.navigation_s, 3),
         "realtime_factor": round(result.duration_s / result.wall_time_s, 2),
         "messages": sum(result.message_counts.values()),
+        "mission_mb": round(mission_mb, 1),
         "frames": rows,
     }
     if args.json:
@@ -78,7 +81,8 @@ def main() -> None:
             f" {rate:>10.1f}"
         )
     print(
-        f"mission: {summary['vehicle_s']:.0f} vehicle s, {summary['messages']} messages, "
+        f"mission: {summary['vehicle_s']:.0f} vehicle s, {summary['messages']} messages "
+        f"({summary['mission_mb']:.0f} MB of MCAP), "
         f"navigation {summary['navigation_s']:.2f} s, wall {summary['wall_s']:.1f} s "
         f"({summary['realtime_factor']:.1f}x real time), CPU {summary['cpu_s']:.1f} s, "
         f"{summary['workers']} sensor workers, load average {load_before[0]:.1f} before / "

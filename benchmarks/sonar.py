@@ -1,16 +1,20 @@
 """Sonar frontend benchmark on held-out simulated pings (other layouts, seabeds, gains, poses).
 
-    .venv/bin/python benchmarks/sonar.py            # table, 60 pipe pings + 40 pipe-free
+    .venv/bin/python benchmarks/sonar.py            # table, 60 pipe pings + 100 pipe-free
     .venv/bin/python benchmarks/sonar.py --quick --json
 
 Metrics (targets of issue SO in brackets):
 - ``dice``, ``iou``: the learned detector's pipe mask against the simulator's pipe labels
-  (pipe and fittings), pooled over the pipe pings [>= 0.80, >= 0.70];
+  (the bins whose echo is dominated by a pipe or fitting and stands out of the noise: the
+  pipe's returns, not its shadow), pooled over the pipe pings [>= 0.80, >= 0.70]; the
+  per-detector tables also give the mean of the per-ping Dice (``dice_per_image``);
 - ``dir_err_deg``: median angle between a detected axis and the ground-truth run it lies on,
   in the levelled plane [<= 3];
 - ``lateral_err_m``: median horizontal distance from the detected axis to that run at 3 m
   ground range (traces that reach 2.5-3.5 m) [<= 0.10];
-- ``fp_rate``: share of pipe-free pings with any detection [<= 0.02];
+- ``fp_rate``: share of pipe-free pings with any detection [<= 0.02]; its counterpart
+  ``detection_rate``, the share of pipe pings with at least one trace on a true run, keeps a
+  detector from buying a low false-positive rate with blindness;
 - ``hz_learned``, ``hz_classical``: frames per CPU second of the whole frontend on a 512 x 512
   fan, one thread (median of the timed frames; what one dedicated core does) [>= 10, >= 50];
   the table also shows wall-clock rates, which on a shared machine include waiting.
@@ -50,9 +54,9 @@ def _fan(sample: SonarSample) -> SonarFan:
 
 def evaluate(frontend: SonarFrontend, samples: list[SonarSample]) -> dict:
     """Mask, geometry and false-positive scores of one frontend over a split."""
-    predicted, truth = [], []
+    predicted, truth, per_image = [], [], []
     direction, lateral = [], []
-    unmatched = detections = pipe_free = pipe_free_hits = 0
+    unmatched = detections = pipe_free = pipe_free_hits = pipe_hits = 0
     for sample in samples:
         detection = frontend.detect(
             _fan(sample), 0, 255.0, sample.altitude_m, sample.roll_rad, sample.pitch_rad
@@ -65,7 +69,9 @@ def evaluate(frontend: SonarFrontend, samples: list[SonarSample]) -> dict:
             continue  # only the net or the sewer in view: neither pipe-free nor a pipe image
         predicted.append(detection.mask)
         truth.append(sample.pipe_mask)
+        per_image.append(dice_iou(detection.mask, sample.pipe_mask)["dice"])
         rotation = detection.seabed.level_R_sonar
+        found_run = False
         runs_level = [((rotation @ p0)[:2], (rotation @ p1)[:2]) for p0, p1, _ in sample.runs_sonar]
         for trace in detection.traces:
             detections += 1
@@ -73,12 +79,15 @@ def evaluate(frontend: SonarFrontend, samples: list[SonarSample]) -> dict:
             if not matched:
                 unmatched += 1
                 continue
+            found_run = True
             direction.append(error_deg)
             if lateral_m is not None:
                 lateral.append(lateral_m)
+        pipe_hits += found_run
     scores = dice_iou(np.stack(predicted), np.stack(truth)) if predicted else {}
     return {
         **scores,
+        "dice_per_image": float(np.mean(per_image)) if per_image else None,
         "dir_err_deg": float(np.median(direction)) if direction else None,
         "dir_err_deg_p90": float(np.percentile(direction, 90)) if direction else None,
         "lateral_err_m": float(np.median(lateral)) if lateral else None,
@@ -89,6 +98,7 @@ def evaluate(frontend: SonarFrontend, samples: list[SonarSample]) -> dict:
         "pipe_images": len(predicted),
         "pipe_free_images": pipe_free,
         "fp_rate": pipe_free_hits / pipe_free if pipe_free else None,
+        "detection_rate": pipe_hits / len(predicted) if predicted else None,
     }
 
 
@@ -121,13 +131,14 @@ def frame_rate(
 def main(argv: list[str] | None = None) -> None:
     """Run the benchmark and print a table or one JSON object."""
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--quick", action="store_true", help="24 pipe + 16 pipe-free pings")
+    parser.add_argument("--quick", action="store_true", help="24 pipe + 50 pipe-free pings")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     parser.add_argument("--seed", type=int, default=0, help="held-out split seed offset")
     parser.add_argument("--detector", choices=["classical", "learned"], default=None)
     args = parser.parse_args(argv)
     cfg = InfraslamConfig()
-    pipe_count, free_count = (24, 16) if args.quick else (60, 40)
+    # Enough pipe-free pings that one false positive is no more than the 0.02 target.
+    pipe_count, free_count = (24, 50) if args.quick else (60, 100)
     progress = None if args.json else "simulate held-out pings"
     samples = generate(TEST_SPLIT + args.seed, pipe_count, pipe_free_fraction=0.0,
                        progress=progress)
@@ -150,6 +161,7 @@ def main(argv: list[str] | None = None) -> None:
         "dir_err_deg": results[primary]["dir_err_deg"],
         "lateral_err_m": results[primary]["lateral_err_m"],
         "fp_rate": results[primary]["fp_rate"],
+        "detection_rate": results[primary]["detection_rate"],
         "hz_learned": masks.get("hz"),
         "hz_classical": results["classical"]["hz"],
         "geometry_detector": primary,
@@ -160,9 +172,9 @@ def main(argv: list[str] | None = None) -> None:
     if args.json:
         print(json.dumps(summary, indent=2))
         return
-    keys = ["dice", "iou", "dir_err_deg", "dir_err_deg_p90", "lateral_err_m",
-            "lateral_err_m_p90", "lateral_count", "fp_rate", "detections", "unmatched", "hz",
-            "hz_wall"]
+    keys = ["dice", "iou", "dice_per_image", "dir_err_deg", "dir_err_deg_p90", "lateral_err_m",
+            "lateral_err_m_p90", "lateral_count", "fp_rate", "detection_rate", "detections",
+            "unmatched", "hz", "hz_wall"]
     print(f"held-out: {pipe_count} pipe pings, {free_count} pipe-free pings")
     print(f"{'metric':<20}" + "".join(f"{name:>12}" for name in results))
     for key in keys:

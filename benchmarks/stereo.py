@@ -1,20 +1,25 @@
-"""Stereo / point-cloud frontend benchmark (seed 000 targets, issue ST).
+"""Stereo / point-cloud frontend benchmark (seed 000 targets, issue ST), for every
+segmentation mode (geometric; learned and both when the network's weights exist).
+
+Held-out simulated set (default): clouds of simulator worlds never used in training, with a
+shifted appearance (``frontends.stereo_dataset``, test split, as seed 000's T_EXTRA): point
+2mF1 and instance F1 (seed 000 eq. 1-5) and the IEA errors of seed 000 table 5 against the
+visible part of every true run and the true valves. ``--sim MISSION_DIR`` scores a mission
+written by ``infraslam simulate`` (stereo clouds and ``/sim/labels/stereo``) instead.
 
 Real data (``../shared/data/real/stereo_uib``, when present): per frame the pipe instances,
-runs, valves and time, a picture per frame, and the spread of the pipe axes placed at the
-frames' poses.
+runs, valves and time, a picture per frame (chosen mode, full run), the spread of the pipe
+axes placed at the frames' poses, and ``real_frames_ok``: frames where the frontend does what
+``frontends.uib`` expects.
 
-Simulated held-out data (``--sim MISSION_DIR``, a folder written by ``infraslam simulate`` with
-stereo clouds and ``/sim/labels/stereo``): point 2mF1 and instance F1 (seed 000 eq. 1-5).
-
-Speed: ``ms_per_frame`` is the mean wall time of the whole frontend (segmentation + IEA +
-observations) per frame, on a 30k-point real cloud when available; run it on one core
-(``OMP_NUM_THREADS=1 taskset -c 0``) on an idle machine for the figure of the issue.
+Speed: ``ms_per_frame`` is the mean CPU time of the whole frontend (segmentation + IEA +
+observations) per frame over the real and simulated frames, scaled to 30k points; with
+``OMP_NUM_THREADS=1`` and one torch thread that is one core's time, whatever the load.
 
 Usage:
   python benchmarks/stereo.py                       # table
   python benchmarks/stereo.py --quick --json        # one JSON object
-  python benchmarks/stereo.py --sim sim11 --out runs/bench_stereo
+  python benchmarks/stereo.py --sim /path/to/sim_mission --out runs/bench_stereo
 """
 
 from __future__ import annotations
@@ -33,7 +38,7 @@ sys.path.insert(0, str(PROJECT))
 
 from frontends.config import StereoConfig  # noqa: E402
 from frontends.observations import PipeObservation  # noqa: E402
-from frontends.pointcloud_io import cloud_from_pointcloud2, read_cloud  # noqa: E402
+from frontends.pointcloud_io import cloud_from_pointcloud2, make_cloud, read_cloud  # noqa: E402
 from frontends.segmentation import PIPE, VALVE  # noqa: E402
 from frontends.stereo import StereoFrontend  # noqa: E402
 from frontends.uib import (  # noqa: E402
@@ -55,9 +60,9 @@ def real_part(frontend: StereoFrontend, out_dir: Path | None, frames: list[int])
     rows, axes, times = [], {}, []
     for k in tqdm(frames, desc="real frames", leave=False):
         cloud = read_cloud(root / "pointclouds" / f"{k}.pcd")
-        start = time.perf_counter()
+        start = time.process_time()
         result = frontend.run(cloud)
-        times.append((len(cloud), (time.perf_counter() - start) * 1e3))
+        times.append((len(cloud), (time.process_time() - start) * 1e3))
         pipes = [o for o in result.observations if isinstance(o, PipeObservation)]
         n_pipe = sum(1 for c in result.extraction.instance_class.values() if c == PIPE)
         expected = "pipe" if k in PIPE_FRAMES else "edge" if k in EDGE_FRAMES else "none"
@@ -79,26 +84,22 @@ def real_part(frontend: StereoFrontend, out_dir: Path | None, frames: list[int])
     return {"rows": rows, "spread": spread, "times": times}
 
 
-def _label_classes(label: np.ndarray) -> np.ndarray:
-    """Simulator label codes to seed 000's classes (0 background, 1 pipe, 2 valve): fittings
-    (elbows, tees, end caps) are pipe, as in seed 000's labelling."""
-    from sim.sensors.labels import LabelClass
-
-    classes = np.zeros(len(label), np.uint8)
-    classes[np.isin(label, [LabelClass.PIPE, LabelClass.ELBOW, LabelClass.TEE,
-                            LabelClass.PIPE_END])] = PIPE
-    classes[label == LabelClass.VALVE] = VALVE
-    return classes
-
-
-def sim_part(frontend: StereoFrontend, mission_dir: Path, max_frames: int) -> dict:
-    """Point and instance scores on a simulated mission's stereo clouds and their labels."""
-    from eval.detection_metrics import instance_scores, per_class_scores
+def mission_samples(mission_dir: Path, max_frames: int, cfg: StereoConfig) -> list:
+    """Labelled samples of a simulated mission's stereo clouds (``/sim/labels/stereo``), with
+    the visible true runs and valves from its ground truth."""
+    from eval.trajectory import read_tum
+    from frontends.stereo_dataset import (
+        StereoSample,
+        seed000_classes,
+        visible_runs,
+        visible_valves,
+    )
+    from landmarks.types import LandmarkMap
     from slam.config import load_config
     from slam.mission import Mission, pointcloud2_to_array
 
-    topic = load_config(None).mission.topics.stereo_cloud
-    label_topic = "/sim/labels/stereo"
+    root_cfg = load_config(None)
+    topic, label_topic = root_cfg.mission.topics.stereo_cloud, "/sim/labels/stereo"
     clouds, labels = {}, {}
     with Mission(mission_dir / "mission.mcap") as mission:
         for item in mission.messages([topic, label_topic]):
@@ -108,93 +109,69 @@ def sim_part(frontend: StereoFrontend, mission_dir: Path, max_frames: int) -> di
     keys = sorted(set(clouds) & set(labels))[:max_frames]
     if not keys:
         raise ValueError(f"{mission_dir}: no stereo clouds with labels on {topic} / {label_topic}")
-    from eval.trajectory import read_tum
-    from frontends.iea import region_grow
-    from landmarks.types import LandmarkMap
-
-    cfg = frontend.cfg
     gt_map = LandmarkMap.load(mission_dir / "ground_truth" / "map.json")
-    gt_trajectory = read_tum(mission_dir / "ground_truth" / "trajectory.tum")
-    gt_stamps, gt_poses = gt_trajectory.stamps_ns, gt_trajectory.poses
-    base_T_stereo = load_config(None).rig.base_T("stereo")
-    iea_frames: list[dict] = []
-    names = np.array(["background", "pipe", "valve"], dtype=object)
-    predicted, truth, pred_inst, true_inst, times = [], [], [], [], []
-    pred_class: dict[int, str] = {}
-    true_class: dict[int, str] = {}
-    for frame, key in enumerate(tqdm(keys, desc="sim frames", leave=False)):
+    gt = read_tum(mission_dir / "ground_truth" / "trajectory.tum")
+    base_T_stereo = root_cfg.rig.base_T("stereo")
+    samples = []
+    for key in keys:
         cloud = cloud_from_pointcloud2(clouds[key])
         label = pointcloud2_to_array(labels[key])
-        start = time.perf_counter()
+        sim_class, instance = np.asarray(label["class"]), np.asarray(label["instance"])
+        world_T_base = gt.poses[int(np.argmin(np.abs(gt.stamps_ns - cloud.stamp_ns)))]
+        sensor_T_world = np.linalg.inv(world_T_base @ base_T_stereo)
+        samples.append(StereoSample(
+            cloud.xyz, cloud.rgb, seed000_classes(sim_class),
+            visible_runs(sim_class, instance, cloud.xyz, gt_map, sensor_T_world,
+                         cfg.min_pipe_points),
+            visible_valves(sim_class, instance, gt_map, sensor_T_world, cfg.min_valve_points)))
+    return samples
+
+
+def sim_part(frontend: StereoFrontend, samples: list) -> dict:
+    """Point and instance scores (seed 000 eq. 1-5) and IEA errors on labelled samples."""
+    from eval.detection_metrics import instance_scores, per_class_scores
+    from frontends.iea import region_grow
+
+    cfg = frontend.cfg
+    names = np.array(["background", "pipe", "valve"], dtype=object)
+    predicted, truth, pred_inst, true_inst, times, iea_frames = [], [], [], [], [], []
+    pred_class: dict[int, str] = {}
+    true_class: dict[int, str] = {}
+    for frame, sample in enumerate(tqdm(samples, desc=f"sim {cfg.segmentation}", leave=False)):
+        cloud = make_cloud(sample.xyz, sample.rgb)
+        start = time.process_time()
         result = frontend.run(cloud)
-        times.append((len(cloud), (time.perf_counter() - start) * 1e3))
-        gt_class = _label_classes(label["class"])
+        times.append((len(cloud), (time.process_time() - start) * 1e3))
+        # The frontend drops points beyond its range: score the points it kept.
+        kept = sample.xyz[:, 2] < cfg.max_range_m
+        gt_class = sample.labels[kept]
+        xyz = sample.xyz[kept]
         predicted.append(names[result.extraction.point_labels()])
         truth.append(names[gt_class])
         # Instance ids unique over frames: frame * 10^6 + id.
         inst = result.extraction.instances
-        ids = np.where(inst >= 0, frame * 10**6 + inst, -1)
+        pred_inst.append(np.where(inst >= 0, frame * 10**6 + inst, -1))
         for k, cls in result.extraction.instance_class.items():
             pred_class[frame * 10**6 + k] = str(names[cls])
         # True instances as seed 000 forms them: the same clustering on the true labels.
         gt_id = np.full(len(gt_class), -1, np.int64)
         for cls, minimum in ((PIPE, cfg.min_pipe_points), (VALVE, cfg.min_valve_points)):
-            for members in region_grow(cloud.xyz, np.flatnonzero(gt_class == cls), cfg, minimum):
+            for members in region_grow(xyz, np.flatnonzero(gt_class == cls), cfg, minimum):
                 gid = frame * 10**6 + len(true_class)
                 gt_id[members] = gid
                 true_class[gid] = str(names[cls])
-        pred_inst.append(ids)
         true_inst.append(gt_id)
-        world_T_base = gt_poses[int(np.argmin(np.abs(gt_stamps - cloud.stamp_ns)))]
-        sensor_T_world = np.linalg.inv(world_T_base @ base_T_stereo)
         iea_frames.append({
             "runs": [(r.p0, r.p1) for r in result.extraction.runs],
             "valves": [(v.centre, v.axis, v.valve_type) for v in result.extraction.valves],
-            "true_runs": _visible_runs(label, cloud.xyz, gt_map, sensor_T_world, cfg),
-            "true_valves": _visible_valves(label, gt_map, sensor_T_world, cfg),
+            "true_runs": sample.true_runs, "true_valves": sample.true_valves,
         })
-    errors = iea_errors(iea_frames)
     point = per_class_scores(np.concatenate(predicted), np.concatenate(truth),
                              ("background", "pipe", "valve"))
     inst = instance_scores(np.concatenate(pred_inst), pred_class, np.concatenate(true_inst),
                            true_class)
-    return {"frames": len(keys), "point_2mF1": point["2mF1"], "instance_f1": inst["mF1"],
-            "times": times, **errors}
-
-
-def _visible_runs(label: np.ndarray, xyz: np.ndarray, gt_map, sensor_T_world, cfg) -> list:
-    """The true pipe runs seen in a frame as (p0, p1, direction) in the sensor frame: each
-    run's axis over the extent of its labelled points (what seed 000's annotators drew)."""
-    from sim.sensors.labels import LabelClass
-
-    out = []
-    pipe = label["class"] == LabelClass.PIPE
-    for instance in np.unique(label["instance"][pipe]):
-        mask = pipe & (label["instance"] == instance)
-        if mask.sum() < cfg.min_pipe_points:
-            continue
-        run = gt_map.pipe_runs[int(instance) - 1]
-        a = sensor_T_world[:3, :3] @ run.p0_world + sensor_T_world[:3, 3]
-        d = sensor_T_world[:3, :3] @ run.direction_world
-        t = (xyz[mask] - a) @ d
-        out.append((a + t.min() * d, a + t.max() * d, d))
-    return out
-
-
-def _visible_valves(label: np.ndarray, gt_map, sensor_T_world, cfg) -> list:
-    """The true valves seen in a frame: (centre, axis, type) in the sensor frame."""
-    from sim.sensors.labels import LabelClass
-
-    out = []
-    valve = label["class"] == LabelClass.VALVE
-    for instance in np.unique(label["instance"][valve]):
-        if np.sum(valve & (label["instance"] == instance)) < cfg.min_valve_points:
-            continue
-        point = gt_map.points[int(instance) - 1]
-        axis = sensor_T_world[:3, :3] @ np.asarray(point.attributes["axis_world"], float)
-        out.append((sensor_T_world[:3, :3] @ point.p_world + sensor_T_world[:3, 3], axis,
-                    point.attributes["valve_type"]))
-    return out
+    return {"frames": len(samples), "point_2mF1": point["2mF1"], "instance_f1": inst["mF1"],
+            "times": times, **iea_errors(iea_frames)}
 
 
 def iea_errors(frames: list[dict]) -> dict:
@@ -241,43 +218,77 @@ def ms_per_frame(times: list[tuple[int, float]]) -> float:
     return float(np.mean([ms * 30_000 / max(n, 1) for n, ms in times]))
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="pipe frames only, no pictures")
-    parser.add_argument("--json", action="store_true", help="print one JSON object")
-    parser.add_argument("--sim", type=Path, help="simulated mission folder (held-out set)")
-    parser.add_argument("--sim-frames", type=int, default=40, help="at most this many sim frames")
-    parser.add_argument("--out", type=Path, default=PROJECT / "runs" / "bench_stereo",
-                        help="folder of the per-frame pictures")
-    args = parser.parse_args(argv)
-    frontend = StereoFrontend(StereoConfig())
-    summary: dict = {key: None for key in ("point_2mF1", "instance_f1", "pipe_length_err_cm",
-                                           "pipe_dir_err_deg", "valve_pos_err_cm",
-                                           "valve_type_acc", "ms_per_frame")}
+KEYS = ("point_2mF1", "instance_f1", "pipe_length_err_cm", "pipe_dir_err_deg",
+        "valve_pos_err_cm", "valve_type_acc", "ms_per_frame")
+EXTRA_KEYS = ("valve_dir_err_deg", "matched_runs", "matched_valves", "real_frames_ok",
+              "real_frames")
+
+
+def evaluate_mode(cfg: StereoConfig, samples: list, frames: list[int], out_dir: Path | None):
+    """Every figure of one segmentation mode: held-out sim scores, real-data checks, speed."""
+    frontend = StereoFrontend(cfg)
+    frontend.run(make_cloud(samples[0].xyz, samples[0].rgb))  # load models, warm caches
+    row: dict = {}
     times: list[tuple[int, float]] = []
     real = None
     if uib_root(PROJECT).is_dir():
-        frames = list(PIPE_FRAMES) if args.quick else list(range(FRAME_COUNT))
-        real = real_part(frontend, None if args.quick else args.out, frames)
+        real = real_part(frontend, out_dir, frames)
         times += real["times"]
-        summary["real_frames_ok"] = sum(r["ok"] for r in real["rows"])
-        summary["real_frames"] = len(real["rows"])
+        row["real_frames_ok"] = sum(r["ok"] for r in real["rows"])
+        row["real_frames"] = len(real["rows"])
+    sim = sim_part(frontend, samples)
+    row.update({key: sim[key] for key in KEYS + EXTRA_KEYS if key in sim})
+    times += sim["times"]
+    row["ms_per_frame"] = round(ms_per_frame(times), 1)
+    row["point_2mF1"] = round(row["point_2mF1"], 4)
+    row["instance_f1"] = round(row["instance_f1"], 4)
+    return row, real
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true",
+                        help="a smaller held-out set and no pictures")
+    parser.add_argument("--json", action="store_true", help="print one JSON object")
+    parser.add_argument("--sim", type=Path,
+                        help="score a simulated mission folder instead of the held-out set")
+    parser.add_argument("--sim-frames", type=int, default=40, help="at most this many sim frames")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the held-out set")
+    parser.add_argument("--out", type=Path, default=PROJECT / "runs" / "bench_stereo",
+                        help="folder of the per-frame pictures")
+    args = parser.parse_args(argv)
+    import torch
+
+    from frontends.stereo_dataset import generate
+    from frontends.stereo_learned import DEFAULT_WEIGHTS
+
+    torch.set_num_threads(1)
+    chosen = StereoConfig()
     if args.sim is not None:
-        sim = sim_part(frontend, args.sim, args.sim_frames)
-        for key in ("point_2mF1", "instance_f1", "pipe_length_err_cm", "pipe_dir_err_deg",
-                    "valve_pos_err_cm", "valve_type_acc", "valve_dir_err_deg", "matched_runs",
-                    "matched_valves"):
-            summary[key] = sim[key]
-        summary["sim_frames"] = sim["frames"]
-        times += sim["times"]
-    if times:
-        summary["ms_per_frame"] = round(ms_per_frame(times), 1)
+        samples = mission_samples(args.sim, args.sim_frames, chosen)
+    else:
+        worlds, per_world = (6, 8) if args.quick else (10, 10)
+        samples = generate(args.seed, worlds, per_world, test=True,
+                           min_points=(chosen.min_pipe_points, chosen.min_valve_points))
+    modes = ["geometric"]
+    if chosen.model_path or DEFAULT_WEIGHTS.is_file():
+        modes += ["learned", "both"]
+    rows, reals = {}, {}
+    for mode in tqdm(modes, desc="modes", leave=False):
+        cfg = chosen.model_copy(update={"segmentation": mode})
+        pictures = None if args.quick or mode != chosen.segmentation else args.out
+        rows[mode], reals[mode] = evaluate_mode(cfg, samples, list(range(FRAME_COUNT)),
+                                                pictures)
+    summary = {"mode": chosen.segmentation, **rows[chosen.segmentation],
+               "sim_frames": len(samples), "modes": rows}
     if args.json:
         print(json.dumps(summary, allow_nan=False))
         return 0
+    real = reals[chosen.segmentation]
     if real is not None:
         header = ("frame", "points", "expected", "pipe_instances", "runs", "valves", "length_m",
                   "ms", "ok")
+        print(f"real UIB frames, {chosen.segmentation} segmentation")
         print(" ".join(f"{h:>14}" for h in header))
         for row in real["rows"]:
             print(" ".join(f"{row[h]!s:>14}" for h in header))
@@ -289,8 +300,15 @@ def main(argv: list[str] | None = None) -> int:
                   f"{np.round(s.consecutive_angle_deg, 1).tolist()} deg")
         if not args.quick:
             print(f"pictures: {args.out}")
-    for key, value in summary.items():
-        print(f"{key:>20}: {'n/a (needs --sim)' if value is None else value}")
+    source = args.sim or f"held-out simulated set (seed {args.seed})"
+    print(f"\n{len(samples)} frames of {source}; seed 000 targets in the first column")
+    targets = {"point_2mF1": ">= 0.90", "instance_f1": ">= 0.96", "pipe_length_err_cm": "<= 1.94",
+               "pipe_dir_err_deg": "<= 4.20", "valve_pos_err_cm": "<= 1.63",
+               "valve_type_acc": ">= 0.85", "ms_per_frame": "<= 150"}
+    print(f"{'':>20} {'target':>8} " + " ".join(f"{m:>10}" for m in modes))
+    for key in KEYS + EXTRA_KEYS:
+        values = " ".join(f"{rows[m].get(key)!s:>10}" for m in modes)
+        print(f"{key:>20} {targets.get(key, ''):>8} {values}")
     return 0
 
 

@@ -14,11 +14,19 @@ class StereoConfig(BaseModel):
     model_config = ConfigDict(extra="forbid", validate_assignment=True)
 
     enabled: bool = Field(True, description="run this frontend when its topic is present")
-    segmentation: Literal["geometric"] = Field(
+    segmentation: Literal["geometric", "learned", "both"] = Field(
         "geometric",
-        description="geometric: no-training cylinder fitting on points + normals (the learned "
-        "EdgeConv segmentation is not shipped yet)",
+        description="geometric: no-training cylinder fitting on points + normals; learned: the "
+        "EdgeConv network (frontends/models/stereo_edgeconv.pt); both: the network's pipes "
+        "and valves kept where the geometry confirms them",
     )
+    model_path: str = Field(
+        "", description="EdgeConv weights (.pt); empty: the shipped frontends/models file"
+    )
+    learned_points: int = Field(
+        4096, ge=256, description="points the network sees (a seeded subsample of the cloud)"
+    )
+    learned_knn: int = Field(16, ge=4, description="neighbours of a point in the EdgeConv graph")
     # Noise model of the rig (seed 000: Manta G283 pair, images decimated to 960x720).
     focal_px: float = Field(752.75, gt=0.0, description="focal length at 960x720, pixels")
     baseline_m: float = Field(
@@ -212,11 +220,17 @@ class SonarConfig(BaseModel):
     threshold_sigmas: float = Field(
         4.0,
         gt=0.0,
-        description="returns must also exceed their range's median by this many robust "
+        description="returns must also exceed their local background by this many robust "
         "standard deviations (1.4826 MAD, after the despeckle filter)",
     )
+    background_cell_m: float = Field(
+        0.16,
+        gt=0.0,
+        description="local background: median over 5 x 5 cells of about this size (range; "
+        "the same number of beams), m",
+    )
     max_candidates: int = Field(
-        2000, ge=100, description="at most this many returns (an even subsample) enter the filters"
+        1200, ge=100, description="at most this many returns (an even subsample) enter the filters"
     )
     sor_neighbours: int = Field(6, ge=1, description="statistical outlier removal: neighbours k")
     sor_std_ratio: float = Field(
@@ -229,8 +243,8 @@ class SonarConfig(BaseModel):
     ransac_iterations: int = Field(96, ge=1, description="RANSAC line hypotheses per segment")
     min_support_gemini: int = Field(
         600, ge=1,
-        description="RANSAC minimum inliers at Gemini 720is resolution (512 beams x 6032 bins, "
-        "seed 004), scaled by the pixel count of the image",
+        description="RANSAC minimum inliers at Gemini 720is resolution (8 mm bins, 0.25 deg beams, "
+        "seed 004), scaled by the ratio of pixel sizes to the fan's",
     )
     min_length_m: float = Field(1.0, gt=0.0, description="shortest accepted pipe segment, m")
     max_gap_m: float = Field(
@@ -248,6 +262,13 @@ class SonarConfig(BaseModel):
         le=1.0,
         description="a segment with more of its returns on the seabed's leading edge is the "
         "edge's bright first return, not a pipe",
+    )
+    max_residual_ratio: float = Field(
+        0.45,
+        gt=0.0,
+        description="a segment's RMS distance to its line must stay under this fraction of the "
+        "RANSAC half width (returns spread evenly over the corridor give 0.58: clutter; pipe "
+        "echoes gather along the axis, 0.2-0.35 in simulated pings)",
     )
     max_segments: int = Field(2, ge=1, description="pipe segments per image (2: one branch)")
     sample_spacing_m: float = Field(0.25, gt=0.0, description="axis sample spacing, m")
@@ -281,6 +302,31 @@ class SonarConfig(BaseModel):
     min_mask_pixels: int = Field(
         40, ge=1, description="smallest pipe component kept, pixels at network_size"
     )
+    max_fit_rms_m: float = Field(
+        0.06,
+        gt=0.0,
+        description="a component whose second-order fit leaves a larger RMS residual is cut at "
+        "its corner (elbow, tee) into pieces, m",
+    )
+
+
+class RunnerConfig(BaseModel):
+    """How ``--frontends sensors`` runs the frontends over a mission (frontends/runner.py)."""
+
+    model_config = ConfigDict(extra="forbid", validate_assignment=True)
+
+    workers: int = Field(
+        2,
+        ge=0,
+        description="worker processes running the frontends in parallel, one thread each (0: "
+        "in the calling process, with its threads)",
+    )
+    frames_ahead_per_worker: int = Field(
+        4,
+        ge=1,
+        description="sensor frames handed to the workers ahead of the one the backend waits "
+        "for, per worker (bounds memory)",
+    )
 
 
 class FrontendsConfig(BaseModel):
@@ -290,3 +336,6 @@ class FrontendsConfig(BaseModel):
 
     stereo: StereoConfig = Field(StereoConfig(), description="stereo point clouds")
     sonar: SonarConfig = Field(SonarConfig(), description="forward-looking sonar images")
+    runner: RunnerConfig = Field(
+        RunnerConfig(), description="running the frontends over a mission (--frontends sensors)"
+    )

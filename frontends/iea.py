@@ -8,14 +8,17 @@ Steps (defaults from the authors' public code, see ``StereoConfig``):
    pipe);
 3. valve type and orientation: registration against the 2-way / 3-way valve models from 32 yaw
    starts (ICP threshold 0.015 m for a 6 cm pipe, fitness >= 0.4); a valve that registers worse
-   is dropped and its points go back to their pipes;
-4. pipe skeletons: each pipe instance voxelised (0.008 m) and flattened into its plane, closed
-   (6x6) and opened (2x2), thinned; chains of >= 8 voxels between ends and junctions;
-   junctions are connections (tees);
+   is dropped and its points go back to their pipes; the type is then read from the cloud: a
+   pipe leaving the registered valve square to its flow axis makes it 3-way;
+4. pipe skeletons: each pipe instance voxelised (0.008 m for a 6 cm pipe, coarser in
+   proportion on wider ones) and flattened into its plane, closed (6x6) and opened (2x2),
+   thinned; chains of >= 8 voxels between ends and junctions; junctions are connections
+   (tees);
 5. elbows where a chain bends more than 60 degrees over 10 voxels either side; the chain is cut
-   there into straight runs;
+   there into straight runs, each along the principal axis of its points;
 6. runs of one pipe (across instances too) whose ends are within 0.15 m and directions within
-   15 degrees are one run;
+   15 degrees are one run; then cut again at valves and at tees (junctions where runs of two
+   directions meet, and runs ending on another's side);
 7. each straight run: its axis (a cylinder fit to its points), length, grip point;
 8. valve direction refined from the pipes near it (one pipe: its direction; two or three with
    two parallel: theirs; three pipes: a 3-way valve).
@@ -85,6 +88,7 @@ class Valve3D:
     fitness: float
     rmse_m: float
     points: np.ndarray  # indices into the cloud
+    instance: int = -1  # its instance id in ``Extraction.instances``
 
 
 @dataclass
@@ -214,6 +218,15 @@ def _axis_of(points: np.ndarray, direction: np.ndarray, cfg: StereoConfig,
     if len(q) < 6:
         return centroid, direction, 2.0 * r_min
     centre, radius = _fit_circle(q, r_min, r_max)
+    if np.linalg.norm(centre) > radius:
+        # The centroid of any arc lies inside its circle: the fit ran off (a flat or narrow
+        # arc). Take the arc's width for the diameter, the axis behind its centroid.
+        ray = centroid / np.linalg.norm(centroid)
+        across = _cross(direction, ray)
+        across /= max(np.linalg.norm(across), 1e-12)
+        radius = float(np.clip(np.ptp((points - centroid) @ across) / 2.0, r_min, r_max))
+        # The centroid of a half circle's arc is 2r/pi from its centre.
+        return centroid + (2.0 / np.pi) * radius * ray, direction, 2.0 * radius
     # The axis lies on the far side of the visible surface from the sensor.
     point = centroid + centre[0] * u + centre[1] * v
     if (point - centroid) @ centroid < 0.0:
@@ -221,12 +234,29 @@ def _axis_of(points: np.ndarray, direction: np.ndarray, cfg: StereoConfig,
     return point, direction, 2.0 * radius
 
 
+def _principal_direction(points: np.ndarray, chain_direction: np.ndarray,
+                         width: float) -> np.ndarray:
+    """The run's direction: the principal axis of its points when it is well longer than wide
+    (the ends of a skeleton chain curl, so the chord between them is off by degrees on a
+    short run), else the chain's."""
+    centred = points - points.mean(0)
+    _, spread, axes = np.linalg.svd(centred, full_matrices=False)
+    length = np.sqrt(12.0) * spread[0] / np.sqrt(len(points))  # extent of a uniform run
+    if length < 2.0 * width:
+        return chain_direction
+    return axes[0] if axes[0] @ chain_direction >= 0.0 else -axes[0]
+
+
 def pipe_runs(xyz: np.ndarray, members: np.ndarray, instance: int, cfg: StereoConfig,
               cylinder: Cylinder | None = None):
     """Straight runs, elbows and connection points of one pipe instance; a run along the
     instance's segmentation ``cylinder`` (if any) takes that cylinder's axis and radius."""
     pts = xyz[members]
-    flat = flatten(pts, cfg)
+    # The seed's voxel, closing and chain lengths are set for its 6 cm pipes: on a wider pipe
+    # the same pixel counts need a coarser voxel (else a wide strip thins into many branches).
+    voxel = cfg.skeleton_voxel_m * max(
+        1.0, _instance_diameter(pts, cfg, cylinder) / REFERENCE_DIAMETER_M)
+    flat = flatten(pts, cfg, voxel)
     # Holes smaller than the pipe is wide are matching gaps (they would make skeleton loops);
     # spurs shorter than that are thinning artefacts of the outline.
     width_px = 2.0 * ndimage.distance_transform_edt(flat.image).max()
@@ -257,6 +287,7 @@ def pipe_runs(xyz: np.ndarray, members: np.ndarray, instance: int, cfg: StereoCo
             # The run's points: those under its pixels (its width around the chain).
             near = tree.query_ball_point(chain[a:b + 1], r=cfg.closing_size, return_sorted=False)
             idx = np.unique(np.concatenate([np.asarray(n, int) for n in near]))
+            direction = _principal_direction(pts[idx], direction, width_px * voxel)
             parallel = cylinder is not None and abs(cylinder.direction @ direction) > np.cos(
                 np.radians(cfg.union_angle_deg))
             if parallel:
@@ -269,6 +300,22 @@ def pipe_runs(xyz: np.ndarray, members: np.ndarray, instance: int, cfg: StereoCo
                                   diameter, instance))
     tees = list(flat.pixel_points(junctions)) if len(junctions) else []
     return runs, elbows, _merge_points(tees, cfg.grow_radius_m)
+
+
+def _valve_type_from_ports(tree: cKDTree, sensor_T_valve: np.ndarray, diameter: float) -> str:
+    """3-way when a pipe leaves the registered valve square to its flow axis (either side:
+    the surface of a pipe's top, half a diameter above the axis, 1.1-1.5 diameters out), else
+    2-way. The models differ only in a short port stub, too small to tell them apart by
+    registration alone; the pipe on the third port is not."""
+    centre, side, up = sensor_T_valve[:3, 3], sensor_T_valve[:3, 1], sensor_T_valve[:3, 2]
+    side, up = side / np.linalg.norm(side), up / np.linalg.norm(up)
+    for sign in (1.0, -1.0):
+        probes = centre + np.outer(np.array([1.1, 1.3, 1.5]) * diameter, sign * side) \
+            + 0.5 * diameter * up
+        dist, _ = tree.query(probes, distance_upper_bound=0.3 * diameter)
+        if np.isfinite(dist).sum() >= 2:
+            return "3way"
+    return "2way"
 
 
 def _merge_close(xyz: np.ndarray, sets: list[np.ndarray], radius: float) -> list[np.ndarray]:
@@ -297,6 +344,19 @@ def _merge_points(points: list[np.ndarray], radius: float, return_labels: bool =
     return [array[label == k].mean(0) for k in range(label.max() + 1)]
 
 
+def _across(a: PipeRun3D, b: PipeRun3D) -> float:
+    """The larger of the distances of each run's end nearest the other run from the other's
+    axis line."""
+    worst = 0.0
+    for line, other in ((a, b), (b, a)):
+        ends = np.array([other.p0, other.p1])
+        near = ends[np.argmin(np.linalg.norm(ends - 0.5 * (line.p0 + line.p1), axis=1))]
+        offset = near - line.p0
+        worst = max(worst, float(np.linalg.norm(offset - (offset @ line.direction)
+                                                * line.direction)))
+    return worst
+
+
 def unite_runs(runs: list[PipeRun3D], cfg: StereoConfig) -> list[PipeRun3D]:
     """Runs with ends within the union distance and parallel directions merged (repeatedly)."""
     runs = list(runs)
@@ -312,10 +372,10 @@ def unite_runs(runs: list[PipeRun3D], cfg: StereoConfig) -> list[PipeRun3D]:
                 gap = min(np.linalg.norm(p - q) for p in (a.p0, a.p1) for q in (b.p0, b.p1))
                 if gap > cfg.union_distance_m:
                     continue
-                # Also collinear: the gap between them must lie along the pipe, not across it.
-                offset = b.p0 - a.p0
-                across = np.linalg.norm(offset - (offset @ a.direction) * a.direction)
-                if across > max(a.diameter_m, b.diameter_m):
+                # Also collinear: where they meet, each one's end lies on the other's axis
+                # (within a diameter, or half the union distance for thin pipes: a short
+                # piece's direction is off by a few degrees).
+                if _across(a, b) > max(a.diameter_m, b.diameter_m, 0.5 * cfg.union_distance_m):
                     continue
                 ends = np.array([a.p0, a.p1, b.p0, b.p1])
                 t = (ends - a.p0) @ a.direction
@@ -341,6 +401,18 @@ def _near_runs(centre: np.ndarray, runs: list[PipeRun3D], radius: float) -> list
     return out
 
 
+def _on_a_pipe(valve: Valve3D, runs: list[PipeRun3D]) -> bool:
+    """Whether the valve's centre lies on some run's axis line (within one diameter)
+    and by its extent (up to two diameters past an end: the run stops at the valve body)."""
+    for run in runs:
+        t = (valve.centre - run.p0) @ run.direction
+        off = np.linalg.norm(run.p0 + t * run.direction - valve.centre)
+        reach = 2.0 * run.diameter_m
+        if off < run.diameter_m and -reach < t < run.length_m + reach:
+            return True
+    return False
+
+
 def refine_valve(valve: Valve3D, runs: list[PipeRun3D], cfg: StereoConfig) -> None:
     """Seed 000's valve refinement from the pipes near its centre (in place)."""
     near = _near_runs(valve.centre, runs, cfg.valve_pipe_search_m)
@@ -361,20 +433,50 @@ def refine_valve(valve: Valve3D, runs: list[PipeRun3D], cfg: StereoConfig) -> No
         valve.axis = axis if axis @ valve.axis >= 0 else -axis
 
 
-def _cut_at_valves(runs: list[PipeRun3D], valves: list[Valve3D]) -> list[PipeRun3D]:
-    """A run through a valve is two pipes joined by it: cut it over the valve body (one pipe
-    diameter either side of the centre)."""
-    for valve in valves:
+def _branches(centre: np.ndarray, runs: list[PipeRun3D], cfg: StereoConfig,
+              cos_parallel: float) -> bool:
+    """Whether runs of two directions (more than the union angle apart) pass or end at
+    ``centre``."""
+    near = _near_runs(centre, runs, cfg.union_distance_m)
+    return any(abs(a.direction @ b.direction) < cos_parallel
+               for a, b in itertools.combinations(near, 2))
+
+
+def _side_contacts(runs: list[PipeRun3D], cfg: StereoConfig,
+                   cos_parallel: float) -> list[np.ndarray]:
+    """Points on a run's axis where another, non-parallel run ends against its side (within
+    the union distance of its surface, away from its ends)."""
+    contacts = []
+    for a, b in itertools.permutations(runs, 2):
+        if abs(a.direction @ b.direction) >= cos_parallel:
+            continue
+        for end in (b.p0, b.p1):
+            t = (end - a.p0) @ a.direction
+            if not a.diameter_m < t < a.length_m - a.diameter_m:
+                continue
+            foot = a.p0 + t * a.direction
+            if np.linalg.norm(end - foot) < cfg.union_distance_m + a.diameter_m / 2:
+                contacts.append(foot)
+    return contacts
+
+
+def _cut_at_joints(runs: list[PipeRun3D], joints: list[tuple[np.ndarray, float]]
+                   ) -> list[PipeRun3D]:
+    """A run through a valve or a tee is two pipes joined by it (the union may have merged
+    them): cut it at each joint ``(centre, half-width in pipe diameters)``, leaving out the
+    joint's body."""
+    for centre, half_diameters in joints:
         cut = []
         for run in runs:
-            t = (valve.centre - run.p0) @ run.direction
-            off = np.linalg.norm(run.p0 + t * run.direction - valve.centre)
-            half = run.diameter_m
-            if off > run.diameter_m or not (half < t < run.length_m - half):
+            t = (centre - run.p0) @ run.direction
+            off = np.linalg.norm(run.p0 + t * run.direction - centre)
+            end = run.diameter_m
+            if off > run.diameter_m or not (end < t < run.length_m - end):
                 cut.append(run)
                 continue
+            half = half_diameters * run.diameter_m
             for a, b in ((0.0, t - half), (t + half, run.length_m)):
-                if b - a > half:
+                if b - a > end:
                     cut.append(PipeRun3D(run.p0 + a * run.direction, run.p0 + b * run.direction,
                                          run.diameter_m, run.instance))
         runs = cut
@@ -387,7 +489,9 @@ def _classify_ends(runs, valves, elbows, tees, xyz, cfg) -> list[np.ndarray]:
     pipe_ends: list[np.ndarray] = []
     if not runs:
         return pipe_ends
-    tree = cKDTree(xyz)
+    # Whether the cloud goes on is asked at twice the grow radius: a grid of that radius
+    # answers it as well as every point, at a fraction of the tree's cost.
+    tree = cKDTree(xyz[downsample(xyz, cfg.grow_radius_m)])
     for run in runs:
         for k, (end, outward) in enumerate(((run.p0, -run.direction), (run.p1, run.direction))):
             near = max(cfg.union_distance_m, run.diameter_m)
@@ -443,23 +547,28 @@ def extract(
     for k, members in enumerate(pipes):
         instances[members] = k
     instance_class = {k: PIPE for k in range(len(pipes))}
+    pipe_instances = instances.copy()  # before the valves take points
     pipe_tree = [cKDTree(xyz[m]) for m in pipes]
 
-    def diameter_at(centre: np.ndarray) -> float:
-        near = [k for k, tree in enumerate(pipe_tree)
-                if tree.query(centre, distance_upper_bound=cfg.valve_pipe_search_m)[0] < np.inf]
+    def diameter_at(members: np.ndarray) -> float:
+        # The pipe a valve sits on: within the search radius of its points (from the centre,
+        # the body of a valve on a wide pipe hides the pipe beyond the radius).
+        points = xyz[members[:: max(1, len(members) // 200)]]
+        near = [k for k, tree in enumerate(pipe_tree) if np.isfinite(
+            tree.query(points, distance_upper_bound=cfg.valve_pipe_search_m)[0]).any()]
         if not near:
             return cfg.default_pipe_diameter_m
         return _instance_diameter(xyz[pipes[near[0]]], cfg, fitted[near[0]])
 
     clusters = region_grow(xyz, np.flatnonzero(labels == VALVE), cfg, cfg.min_valve_points)
-    largest = max((diameter_at(xyz[m].mean(0)) for m in clusters), default=0.0)
+    cloud_tree = cKDTree(xyz[downsample(xyz, cfg.grow_radius_m / 2.0)]) if clusters else None
+    largest = max((diameter_at(m) for m in clusters), default=0.0)
     # A valve's body and handle can come apart in the segmentation; two valves are never
     # closer than a valve's length (1.5 pipe diameters from the centre either way).
     valves = []
     for members in _merge_close(xyz, clusters, 1.5 * largest):
         centre = xyz[members].mean(0)
-        diameter = diameter_at(centre)
+        diameter = diameter_at(members)
         # The seed's 0.1 m steal radius fits its 6 cm pipes; a valve body reaches one pipe
         # diameter either side of its centre.
         steal = max(cfg.steal_radius_m, diameter)
@@ -480,9 +589,11 @@ def extract(
         instances[points] = vid
         instance_class[vid] = VALVE
         axis = transform[:3, 0] / np.linalg.norm(transform[:3, 0])
+        valve_type = _valve_type_from_ports(cloud_tree, transform, diameter)
         # The model's origin is the valve centre on the pipe axis; the mean of the points
         # (the seed's centre) sits on the visible top instead.
-        valves.append(Valve3D(transform[:3, 3].copy(), axis, valve_type, fitness, rmse, points))
+        valves.append(Valve3D(transform[:3, 3].copy(), axis, valve_type, fitness, rmse, points,
+                              vid))
     runs, elbows, tees = [], [], []
     for k in range(len(pipes)):
         members = np.flatnonzero(instances == k)
@@ -497,9 +608,26 @@ def extract(
         elbows += e
         tees += t
     runs = unite_runs(runs, cfg)
+    # A valve sits on a pipe: one registered off every run's axis is clutter by a pipe (a
+    # rock); its points go back to their pipes.
+    if runs:
+        off_pipe = [v for v in valves if not _on_a_pipe(v, runs)]
+        for valve in off_pipe:
+            taken = valve.points[instances[valve.points] == valve.instance]
+            instances[taken] = pipe_instances[taken]
+            del instance_class[valve.instance]
+        valves = [v for v in valves if not any(v is o for o in off_pipe)]
     for valve in valves:
         refine_valve(valve, runs, cfg)
-    runs = _cut_at_valves(runs, valves)
+    # A skeleton junction on a straight pipe (a ragged outline) is no tee: only one that
+    # runs of two directions meet at is; so is a run ending on another's side (the branch is
+    # often an instance of its own, apart from the socket).
+    cos_parallel = np.cos(np.radians(cfg.union_angle_deg))
+    tees = _merge_points([t for t in tees if _branches(t, runs, cfg, cos_parallel)]
+                         + _side_contacts(runs, cfg, cos_parallel), cfg.grow_radius_m)
+    # A valve's body is no pipe (one diameter either side of its centre); a tee's socket is,
+    # up to the centre, as the fittings are in seed 000's labels.
+    runs = _cut_at_joints(runs, [(v.centre, 1.0) for v in valves] + [(t, 0.0) for t in tees])
     pipe_ends = _classify_ends(runs, valves, elbows, tees, xyz, cfg)
     return Extraction(runs, valves, elbows, tees, pipe_ends, instances, instance_class)
 

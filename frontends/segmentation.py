@@ -299,10 +299,10 @@ def _colour_regions(xyz: np.ndarray, rgb: np.ndarray, cfg: StereoConfig) -> list
     return _components(xyz, salient, cfg.grow_radius_m, cfg.min_pipe_points)
 
 
-def _raised_regions(xyz: np.ndarray, cfg: StereoConfig) -> list[np.ndarray]:
-    """Regions standing above the ground around them (a pipe lies on the seabed): points
-    nearer the sensor than the median depth of a window several pipe diameters wide by more
-    than the smallest pipe radius; the largest few, where cylinder hypotheses are drawn."""
+def height_above_ground(xyz: np.ndarray, cfg: StereoConfig) -> np.ndarray:
+    """Height of every point towards the sensor above the ground around it: the median depth
+    of a window several pipe diameters wide (a grid of ``raised_cell_m`` cells, median over
+    ``raised_window_cells``) minus the point's depth, m."""
     cell = cfg.raised_cell_m
     ij = np.floor(xyz[:, :2] / cell).astype(int)
     ij -= ij.min(0)
@@ -317,7 +317,14 @@ def _raised_regions(xyz: np.ndarray, cfg: StereoConfig) -> list[np.ndarray]:
     # Empty cells take the frame's median so the window median stays defined.
     ground = ndimage.median_filter(np.where(np.isnan(grid), np.nanmedian(grid), grid),
                                    size=cfg.raised_window_cells, mode="nearest")
-    height = ground.reshape(-1)[flat] - xyz[:, 2]
+    return ground.reshape(-1)[flat] - xyz[:, 2]
+
+
+def _raised_regions(xyz: np.ndarray, cfg: StereoConfig) -> list[np.ndarray]:
+    """Regions standing above the ground around them (a pipe lies on the seabed): points
+    higher than the smallest pipe radius above it (``height_above_ground``); the largest few,
+    where cylinder hypotheses are drawn."""
+    height = height_above_ground(xyz, cfg)
     raised = np.flatnonzero(height > cfg.pipe_radius_range_m[0] + 3.0 * range_sigma(
         xyz[:, 2], cfg))
     regions = _components(xyz, raised, cfg.grow_radius_m, cfg.min_pipe_points)

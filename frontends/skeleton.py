@@ -109,16 +109,16 @@ class _Flat:
         return self.mean_xyz[rc[:, 0], rc[:, 1]]
 
 
-def flatten(xyz: np.ndarray, cfg: StereoConfig, reach: int = 1) -> _Flat:
-    """Voxelise an instance, flatten it into its principal plane, close and open the occupancy,
-    and keep for every pixel the mean of the points within ``reach`` pixels (a pixel with none,
-    filled by the closing, takes its nearest pixel's)."""
+def flatten(xyz: np.ndarray, cfg: StereoConfig, voxel_m: float, reach: int = 1) -> _Flat:
+    """Voxelise an instance (``voxel_m``), flatten it into its principal plane, close and open
+    the occupancy, and keep for every pixel the mean of the points within ``reach`` pixels (a
+    pixel with none, filled by the closing, takes its nearest pixel's)."""
     origin = xyz.mean(0)
     axes = np.linalg.svd(xyz - origin, full_matrices=False)[2][:2]
     plane = (xyz - origin) @ axes.T
     pad = cfg.closing_size
-    lo = plane.min(0) - pad * cfg.skeleton_voxel_m
-    rc = np.floor((plane - lo) / cfg.skeleton_voxel_m).astype(int)
+    lo = plane.min(0) - pad * voxel_m
+    rc = np.floor((plane - lo) / voxel_m).astype(int)
     shape = tuple(int(s) for s in rc.max(0) + pad + 1)
     cell = rc[:, 0] * shape[1] + rc[:, 1]
     size = shape[0] * shape[1]

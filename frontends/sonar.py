@@ -144,7 +144,7 @@ class SonarFrontend:
             float(np.min(fan.azimuths_rad)),
             float(np.max(fan.azimuths_rad)),
         )
-        score_scale = 2.0 * min_support(*intensity.shape, self.cfg)
+        score_scale = 2.0 * min_support(fan.ranges_m, fan.azimuths_rad, self.cfg)
         observations = [
             self._observation(trace, fan, seabed, imaged, score_scale, stamp_ns, frame_id)
             for trace in traces

@@ -5,15 +5,17 @@
    seabed speckles. The band runs from the first to the last bin whose smoothed std exceeds a
    fraction of its peak, intersected with the ranges where the flat seabed is reachable.
 2. An intensity threshold keeps the bright returns of the band (after a small mean filter
-   against speckle; the threshold adapts to each range bin's statistics, so gain changes and
-   the TVG slope do not move it).
-3. The returns, projected onto the plane of the pipe axis (flat seabed, altitude), pass a
-   statistical and then a radius outlier removal (k-d tree).
+   against speckle; the threshold sits above the local background, a median over cells of a
+   few decimetres, so gain changes, the TVG slope and relief facing the sonar do not move it).
+3. The returns, projected onto the pipe's axis (flat seabed, altitude; half a diameter
+   beyond the echo along its ray, see :meth:`FlatSeabed.project_axis`), pass a statistical
+   and then a radius outlier removal (k-d tree).
 4. RANSAC line fits with the target width of a pipe of the nominal diameter seen from this
    altitude; a segment needs a minimum support (seed 004: 600 points at Gemini 720is
-   resolution, scaled to this image's pixel count) and length; a second RANSAC on the rest
-   finds a branch. A segment that mostly follows the seabed's leading edge (its bright first
-   return, an arc across the beams) is not a pipe.
+   resolution, scaled by the ratio of pixel sizes to this fan's) and length; a second RANSAC
+   on the rest finds a branch. A segment that mostly follows the seabed's leading edge (its
+   bright first return, an arc across the beams) is not a pipe, nor one whose returns fill
+   the corridor evenly (clutter) instead of gathering along its axis.
 """
 
 from __future__ import annotations
@@ -29,7 +31,10 @@ from scipy.spatial import cKDTree
 from frontends.config import SonarConfig
 from frontends.sonar_geometry import FlatSeabed
 
-GEMINI_720IS_PIXELS = 512 * 6032  # beams x bins of seed 004's sonar
+# Seed 004's Gemini 720is: range resolution 8 mm and 0.25 deg effective beam spacing
+# (Tritech datasheet). Its 600-point support is a seabed area; our pixels are larger.
+GEMINI_720IS_BIN_M = 0.008
+GEMINI_720IS_BEAM_RAD = np.radians(0.25)
 
 
 @dataclass(frozen=True)
@@ -37,8 +42,9 @@ class LineSegment:
     """A straight pipe segment in the levelled plane of the pipe axis (metres, sonar origin).
 
     ``start``/``end`` are the extreme inlier projections on the fitted line; ``support`` the
-    inlier count; ``residual_m`` their RMS distance to the line; ``t_inliers`` their positions
-    along the line (for the fit's standard error); ``pixels`` their (bin, beam) indices.
+    returns of the image behind the inliers (inliers times the candidate cap's stride);
+    ``residual_m`` their RMS distance to the line; ``t_inliers`` their positions along the line
+    (for the fit's standard error); ``pixels`` their (bin, beam) indices.
     """
 
     start: np.ndarray  # (2,)
@@ -78,13 +84,16 @@ def seabed_front(intensity: np.ndarray, every: int = 8) -> np.ndarray:
     profile crosses halfway from the water (the first tenth of the ranges, always in the water
     column above the seabed) to the seabed (its 90th percentile). The seabed's first return is
     a bright ridge along this edge, which a line fit would take for a pipe across the beams."""
-    smooth = cv2.blur(intensity, (9, 15))[:, ::every]
+    # Means over groups of ``every`` beams (an area resize), then over 15 range bins.
+    n_bins, n_beams = intensity.shape
+    groups = cv2.resize(intensity, (n_beams // every, n_bins), interpolation=cv2.INTER_AREA)
+    smooth = cv2.blur(groups, (1, 15))
     water = np.median(smooth[: max(1, len(smooth) // 10)], axis=0)
     seabed = np.percentile(smooth, 90.0, axis=0)
     above = smooth > 0.5 * (water + seabed)
-    front = np.where(above.any(axis=0), np.argmax(above, axis=0), intensity.shape[0])
-    beams = np.arange(intensity.shape[1])
-    return np.interp(beams, beams[::every], front)
+    front = np.where(above.any(axis=0), np.argmax(above, axis=0), n_bins)
+    centres = (np.arange(groups.shape[1]) + 0.5) * (n_beams / groups.shape[1]) - 0.5
+    return np.interp(np.arange(n_beams), centres, front)
 
 
 def on_seabed_front(
@@ -95,9 +104,29 @@ def on_seabed_front(
     return np.abs(pixels[:, 0] - front[pixels[:, 1]]) <= guard_bins
 
 
-def min_support(n_bins: int, n_beams: int, cfg: SonarConfig) -> int:
-    """Seed 004's minimum RANSAC support scaled from Gemini 720is resolution to this image."""
-    return max(10, round(cfg.min_support_gemini * n_bins * n_beams / GEMINI_720IS_PIXELS))
+def min_support(ranges_m: np.ndarray, azimuths_rad: np.ndarray, cfg: SonarConfig) -> int:
+    """Seed 004's minimum RANSAC support scaled from Gemini 720is resolution to this fan's:
+    the same pipe covers fewer of our (range bin x beam) pixels by the ratio of pixel sizes.
+    (Scaling by the pixel count instead would take the Gemini's 6032 bins to span our range,
+    1.7 mm bins for a 10 m fan: five times finer than that sonar resolves.)"""
+    bin_m = float(np.median(np.abs(np.diff(ranges_m))))
+    beam_rad = float(np.median(np.abs(np.diff(azimuths_rad))))
+    scale = (GEMINI_720IS_BIN_M / bin_m) * (GEMINI_720IS_BEAM_RAD / beam_rad)
+    return max(10, round(cfg.min_support_gemini * scale))
+
+
+def local_median(image: np.ndarray, ranges_m: np.ndarray, cell_m: float) -> np.ndarray:
+    """Background of ``image[bin, beam]``: the median of the 5 x 5 neighbourhood of square cells
+    of about ``cell_m`` (mean over each cell), interpolated back to every pixel."""
+    bins_per_cell = max(1, round(cell_m / float(np.median(np.abs(np.diff(ranges_m))))))
+    n_bins, n_beams = image.shape
+    coarse = cv2.resize(
+        image,
+        (max(1, n_beams // bins_per_cell), max(1, n_bins // bins_per_cell)),
+        interpolation=cv2.INTER_AREA,
+    )
+    coarse = cv2.medianBlur(coarse, 5)
+    return cv2.resize(coarse, (n_beams, n_bins), interpolation=cv2.INTER_LINEAR)
 
 
 def candidate_returns(
@@ -107,56 +136,59 @@ def candidate_returns(
     seabed: FlatSeabed,
     band_bins: tuple[int, int],
     cfg: SonarConfig,
-) -> tuple[np.ndarray, np.ndarray]:
+) -> tuple[np.ndarray, np.ndarray, int]:
     """Bright returns of the seabed band (first, last bin) on the pipe-axis plane:
-    ``(xy (N, 2), pixels (N, 2))`` after the statistical and radius outlier removal.
+    ``(xy (N, 2), pixels (N, 2), stride)`` after the statistical and radius outlier removal;
+    each kept return stands for ``stride`` returns of the image (the cap's subsampling).
     ``intensity`` is 0..1."""
     first, last = band_bins
     # Speckle reduction: a small mean filter (bins x beams) before the threshold; a pipe echo
     # spans several beams (the beam width) and bins, independent speckle does not.
     kernel_bins, kernel_beams = cfg.despeckle_kernel
     band = cv2.blur(intensity[first : last + 1], (kernel_beams, kernel_bins))
-    # The threshold follows the gain along the range (TVG residuals) and between sonars and
-    # settings: a return must stand out of the seabed and noise statistics at its range by
-    # threshold_sigmas. Robust statistics (median, MAD over a subsample, then a running
-    # median over range) so that a pipe crossing the beams, which fills much of a few range
-    # bins, does not raise its own threshold.
-    sub = band[::2, ::8]  # every 2nd bin and 8th beam: the statistics vary slowly
-    centre = np.median(sub, axis=1)
-    spread = 1.4826 * np.median(np.abs(sub - centre[:, None]), axis=1)
-    window = min(cfg.savgol_window_bins // 2 * 2 + 1, len(centre))
+    # A return must stand out of its own neighbourhood by threshold_sigmas: the background is
+    # a local median (over cells of background_cell_m, so a pipe, a few bins thick, does not
+    # raise its own), which follows the gain along the range (TVG residuals), between sonars
+    # and settings, and across the beams where relief turns the seabed towards the sonar; the
+    # spread is the robust (1.4826 MAD) spread of what is left, per range bin, smoothed.
+    background = local_median(band, ranges_m, cfg.background_cell_m)
+    residual = band - background
+    sub = residual[::2, ::8]  # every 2nd bin and 8th beam: the statistics vary slowly
+    spread = 1.4826 * np.median(np.abs(sub), axis=1)
+    window = min(cfg.savgol_window_bins // 2 * 2 + 1, len(spread))
     rows_all = np.arange(len(band))
-    centre = np.interp(rows_all, rows_all[::2], median_filter(centre, window // 2 + 1))[:, None]
     spread = np.interp(rows_all, rows_all[::2], median_filter(spread, window // 2 + 1))[:, None]
-    level = np.maximum(cfg.intensity_threshold, centre + cfg.threshold_sigmas * spread)
-    level = level.astype(np.float32)  # compare in the image's own precision
-    rows, cols = np.nonzero(band > level)
-    if rows.size > cfg.max_candidates:
-        # A cap bounds the k-d tree work; an even stride keeps the candidates spread over the
-        # image (the brightest would favour the near range, where a pipe fills more pixels).
-        stride = int(np.ceil(rows.size / cfg.max_candidates))
-        rows, cols = rows[::stride], cols[::stride]
+    level = np.maximum(
+        np.float32(cfg.intensity_threshold) - background,
+        (cfg.threshold_sigmas * spread).astype(np.float32),
+    )
+    # Flat indices then divmod: faster than a 2-D nonzero on an image this size.
+    rows, cols = np.divmod(np.flatnonzero(residual > level), residual.shape[1])
+    # A cap bounds the k-d tree work; an even stride keeps the candidates spread over the
+    # image (the brightest would favour the near range, where a pipe fills more pixels).
+    stride = max(1, int(np.ceil(rows.size / cfg.max_candidates)))
+    rows, cols = rows[::stride], cols[::stride]
     rows = rows + first
-    _, p_level, valid = seabed.project(
-        ranges_m[rows], azimuths_rad[cols], 0.5 * cfg.pipe_diameter_m
+    _, p_level, valid = seabed.project_axis(
+        ranges_m[rows], azimuths_rad[cols], cfg.pipe_diameter_m
     )
     xy = p_level[valid, :2]
     pixels = np.column_stack([rows, cols])[valid]
-    if len(xy) <= cfg.sor_neighbours:
-        return xy[:0], pixels[:0]
-    tree = cKDTree(xy)
+    if len(xy) <= max(cfg.sor_neighbours, cfg.ror_min_neighbours):
+        return xy[:0], pixels[:0], stride
+    # One k-nearest-neighbour query serves both filters (column 0 is the point itself). The
+    # radius filter then counts neighbours among all candidates, not only those the
+    # statistical filter kept: the statistical filter removes isolated points, which are
+    # seldom among the nearest neighbours of the points that survive it.
+    k = max(cfg.sor_neighbours, cfg.ror_min_neighbours)
+    distances, _ = cKDTree(xy).query(xy, k=k + 1)
     # Statistical outlier removal: mean distance to the k nearest neighbours.
-    distances, _ = tree.query(xy, k=cfg.sor_neighbours + 1)
-    mean_knn = distances[:, 1:].mean(axis=1)
+    mean_knn = distances[:, 1 : cfg.sor_neighbours + 1].mean(axis=1)
     keep = mean_knn <= mean_knn.mean() + cfg.sor_std_ratio * mean_knn.std()
-    xy, pixels = xy[keep], pixels[keep]
-    if len(xy) <= cfg.ror_min_neighbours:
-        return xy[:0], pixels[:0]
     # Radius outlier removal: at least m neighbours within the radius, i.e. the m-th nearest
-    # neighbour (column 0 is the point itself) no farther than the radius.
-    distances, _ = cKDTree(xy).query(xy, k=cfg.ror_min_neighbours + 1)
-    keep = distances[:, -1] <= cfg.ror_radius_m
-    return xy[keep], pixels[keep]
+    # neighbour no farther than the radius.
+    keep &= distances[:, cfg.ror_min_neighbours] <= cfg.ror_radius_m
+    return xy[keep], pixels[keep], stride
 
 
 def target_half_width(xy: np.ndarray, seabed: FlatSeabed, cfg: SonarConfig) -> float:
@@ -178,9 +210,14 @@ def _line_distances(xy: np.ndarray, origin: np.ndarray, direction: np.ndarray) -
 
 
 def _principal_line(xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Centroid and unit direction of the total-least-squares line (principal axis of the 2 x 2
+    scatter matrix: the SVD's answer at a fraction of its cost for thousands of points)."""
     centre = xy.mean(axis=0)
-    _, _, vt = np.linalg.svd(xy - centre, full_matrices=False)
-    return centre, vt[0]
+    offset = xy - centre
+    sxx, syy = float(offset[:, 0] @ offset[:, 0]), float(offset[:, 1] @ offset[:, 1])
+    sxy = float(offset[:, 0] @ offset[:, 1])
+    angle = 0.5 * np.arctan2(2.0 * sxy, sxx - syy)
+    return centre, np.array([np.cos(angle), np.sin(angle)])
 
 
 def ransac_line(
@@ -202,11 +239,11 @@ def ransac_line(
     origins = xy[pairs[:, 0]]
     directions = xy[pairs[:, 1]] - origins
     directions /= np.maximum(np.linalg.norm(directions, axis=1, keepdims=True), 1e-12)
-    offsets = scored[None, :, :] - origins[:, None, :]
-    distances = np.abs(
-        offsets[..., 0] * directions[:, None, 1] - offsets[..., 1] * directions[:, None, 0]
-    )
-    best = int(np.argmax((distances < half_width).sum(axis=1)))
+    # Distance of point p to line (o, d) is |p . n - o . n| with the normal n: one matrix
+    # product scores every hypothesis against every point.
+    normals = np.column_stack([-directions[:, 1], directions[:, 0]])
+    distances = np.abs(scored @ normals.T - np.einsum("ij,ij->i", origins, normals))
+    best = int(np.argmax((distances < half_width).sum(axis=0)))
     inliers = _line_distances(xy, origins[best], directions[best]) < half_width
     for _ in range(2):  # least-squares refinement, as the seed's blue line
         if inliers.sum() < 2:
@@ -237,9 +274,12 @@ def detect_lines(
 ) -> list[LineSegment]:
     """Up to ``cfg.max_segments`` pipe segments of a fan (``intensity[bin, beam]`` in 0..1)
     within the seabed band ``band_bins`` (see :func:`seabed_band`)."""
-    xy, pixels = candidate_returns(intensity, ranges_m, azimuths_rad, seabed, band_bins, cfg)
+    xy, pixels, stride = candidate_returns(
+        intensity, ranges_m, azimuths_rad, seabed, band_bins, cfg
+    )
     front = seabed_front(intensity)
-    needed = min_support(*intensity.shape, cfg)
+    # The minimum support counts returns of the image; the cap kept one in ``stride``.
+    needed = int(np.ceil(min_support(ranges_m, azimuths_rad, cfg) / stride))
     rng = np.random.default_rng(cfg.random_seed)
     segments: list[LineSegment] = []
     for _ in range(2 * cfg.max_segments):  # a rejected corridor costs one attempt
@@ -257,14 +297,22 @@ def detect_lines(
             centre, direction = _principal_line(xy[members])
             t = (xy[members] - centre) @ direction
             along_front = on_seabed_front(pixels[members], front, ranges_m, cfg).mean()
-            if np.ptp(t) >= cfg.min_length_m and along_front <= cfg.max_front_share:
-                residual = _line_distances(xy[members], centre, direction)
+            residual = _line_distances(xy[members], centre, direction)
+            rms = float(np.sqrt(np.mean(residual**2)))
+            # A pipe's echo gathers along its axis, inside the corridor (which also takes the
+            # lay-over and the beam blur); clutter (speckle on a bright slope, a row of rocks)
+            # fills the corridor evenly, RMS = half width / sqrt(3).
+            if (
+                np.ptp(t) >= cfg.min_length_m
+                and along_front <= cfg.max_front_share
+                and rms <= cfg.max_residual_ratio * half_width
+            ):
                 segments.append(
                     LineSegment(
                         start=centre + t.min() * direction,
                         end=centre + t.max() * direction,
-                        support=int(members.size),
-                        residual_m=float(np.sqrt(np.mean(residual**2))),
+                        support=int(members.size) * stride,
+                        residual_m=rms,
                         t_inliers=t - t.min(),
                         pixels=pixels[members],
                     )

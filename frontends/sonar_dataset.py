@@ -1,10 +1,10 @@
 """Labelled sonar pings from the simulator, for training the U-Net and for the benchmark.
 
-Each split draws its own worlds (``sim.layout`` seeds: other pipe layouts, seabed relief and
-rocks), sonar settings (gain, speckle, noise, TVG slope) and vehicle poses (altitude, heading,
-offset to the pipe), so a held-out split shares nothing with the training split but the
-sonar model. A share of the pings is taken where no pipe, net or sewer is in the fan, for the
-false-positive rate.
+Each split draws its own worlds (``sim.layout`` seeds: other pipe layouts, seabed relief of
+other heights and wavelengths, rocks), sonar settings (gain, speckle, noise, TVG slope) and
+vehicle poses (altitude, heading, offset to the pipe), so a held-out split shares nothing with
+the training split but the sonar model. A share of the pings is taken where no pipe, net or
+sewer is in the fan, for the false-positive rate.
 
 The simulator is imported inside the functions: the frontend itself never depends on it.
 """
@@ -95,6 +95,7 @@ def _random_world(cfg, seed: int, index: int, rng: np.random.Generator):
 
     layout_cfg = cfg.sim.world.model_copy(deep=True)
     layout_cfg.seabed.relief_amplitude_m = float(rng.uniform(0.03, 0.15))
+    layout_cfg.seabed.relief_wavelength_m = float(rng.uniform(4.0, 16.0))
     layout_cfg.seabed.rock_count = int(rng.integers(10, 60))
     layout = build_layout(layout_cfg, seed * 1000 + index)
     world = build_scene(

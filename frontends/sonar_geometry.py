@@ -110,6 +110,16 @@ class FlatSeabed:
         p_sonar = r[:, None] * unit_direction(theta, phi)
         return p_sonar, p_sonar @ self.level_R_sonar.T, valid
 
+    def project_axis(
+        self, ranges_m: np.ndarray, azimuths_rad: np.ndarray, diameter_m: float
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Pipe echoes to points of the pipe's axis, as :meth:`project`. A pipe echoes from its
+        near surface, where the ray meets it square (the surface's normal points back at the
+        sonar): the axis lies half a diameter farther along the same ray, on the plane half a
+        diameter over the seabed."""
+        r = np.asarray(ranges_m, float) + 0.5 * diameter_m
+        return self.project(r, azimuths_rad, 0.5 * diameter_m)
+
     def to_sonar(self, p_level: np.ndarray) -> np.ndarray:
         """Points of the levelled frame (N, 3) in the sonar frame."""
         return np.asarray(p_level, float) @ self.level_R_sonar

@@ -6,9 +6,11 @@
 2. The compact U-Net of :mod:`frontends.models.sonar_unet` on the fan resized to
    ``network_size`` square; pipe probability above ``mask_threshold``.
 3. Per connected component (largest first, at most ``max_segments``, at least
-   ``min_mask_pixels``): skeletonisation, the skeleton on the pipe-axis plane (flat seabed),
-   a principal curve through it (removes skeleton spurs) and a second-order parametric fit
-   ``x(t), y(t)``, sampled every ``sample_spacing_m``.
+   ``min_mask_pixels``): skeletonisation, the skeleton on the pipe's axis (flat seabed,
+   :meth:`FlatSeabed.project_axis`), a principal curve through it (removes skeleton spurs)
+   and a second-order parametric fit ``x(t), y(t)``, sampled every ``sample_spacing_m``; a
+   component whose fit leaves a large residual (it runs through an elbow or a tee into the next
+   run) is first cut at its corner (:func:`split_at_corner`).
 """
 
 from __future__ import annotations
@@ -139,6 +141,50 @@ def quadratic_trace(
     return samples, regression_sigma(rms, u * length, s * length)
 
 
+def split_at_corner(
+    xy: np.ndarray, max_rms_m: float, min_length_m: float, depth: int = 3
+) -> list[np.ndarray]:
+    """Masks of the pieces of one component's axis points ``xy`` that a second-order curve can
+    follow: a component that runs through an elbow or a tee into the next run holds a corner,
+    which bends one quadratic away from both runs. While the quadratic's RMS residual exceeds
+    ``max_rms_m`` (and for at most ``depth`` cuts in a row), the points are cut where the
+    principal curve lies farthest from the chord between its ends (the corner); pieces shorter
+    than ``min_length_m`` are dropped."""
+    whole = np.ones(len(xy), bool)
+    if len(xy) < 10 or depth == 0:
+        return [whole]
+    curve, t = principal_curve(xy)
+    u = (t - t.min()) / max(float(np.ptp(t)), 1e-12)
+    coeffs = np.polyfit(u, xy, 2)
+    fitted = np.stack([np.polyval(coeffs[:, k], u) for k in range(2)], axis=1)
+    if np.sqrt(np.mean(np.sum((xy - fitted) ** 2, axis=1))) <= max_rms_m:
+        return [whole]
+    chord = curve[-1] - curve[0]
+    chord /= max(float(np.linalg.norm(chord)), 1e-12)
+    offset = curve - curve[0]
+    corner = int(np.argmax(np.abs(offset[:, 0] * chord[1] - offset[:, 1] * chord[0])))
+    if corner in (0, len(curve) - 1):
+        return [whole]  # no interior corner (e.g. a loop whose ends meet): leave it whole
+    arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(curve, axis=0), axis=1))])
+    before = t < arc[corner]
+    pieces = []
+    for side in (before, ~before):
+        if side.sum() >= 10 and np.ptp(t[side]) >= min_length_m:
+            index = np.flatnonzero(side)
+            pieces += [
+                _scatter(index, sub, len(xy))
+                for sub in split_at_corner(xy[side], max_rms_m, min_length_m, depth - 1)
+            ]
+    return pieces or [whole]
+
+
+def _scatter(index: np.ndarray, sub_mask: np.ndarray, size: int) -> np.ndarray:
+    """A mask over ``size`` points from a mask over the points ``index``."""
+    mask = np.zeros(size, bool)
+    mask[index[sub_mask]] = True
+    return mask
+
+
 @lru_cache(maxsize=4)
 def load_model(path: str):
     """The trained U-Net at ``path`` (eval mode, channels-last, for one CPU thread)."""
@@ -195,16 +241,23 @@ class LearnedSonarDetector:
         for label in kept:
             if len(traces) == cfg.max_segments:
                 break
-            component = components == label
-            rows, cols = np.nonzero(skeleton(component))
-            _, p_level, valid = seabed.project(
-                ranges_m[rows], azimuths_rad[cols], 0.5 * cfg.pipe_diameter_m
+            # The component's bounding box: skeletonise only that window.
+            x0, y0, width, height = stats[label, :4]
+            window = components[y0 : y0 + height, x0 : x0 + width] == label
+            rows, cols = np.nonzero(skeleton(window))
+            rows, cols = rows + y0, cols + x0
+            _, p_level, valid = seabed.project_axis(
+                ranges_m[rows], azimuths_rad[cols], cfg.pipe_diameter_m
             )
-            fit = quadratic_trace(p_level[valid, :2], cfg.sample_spacing_m)
-            if fit is None:
-                continue
-            samples, sigma = fit
-            if np.linalg.norm(samples[-1] - samples[0]) < cfg.min_length_m:
-                continue
-            traces.append(PipeTrace(samples, sigma, int(valid.sum()), np.argwhere(component)))
+            pixels = np.column_stack([rows, cols])[valid]
+            for piece in split_at_corner(p_level[valid, :2], cfg.max_fit_rms_m, cfg.min_length_m):
+                if len(traces) == cfg.max_segments:
+                    break
+                fit = quadratic_trace(p_level[valid, :2][piece], cfg.sample_spacing_m)
+                if fit is None:
+                    continue
+                samples, sigma = fit
+                if np.linalg.norm(samples[-1] - samples[0]) < cfg.min_length_m:
+                    continue
+                traces.append(PipeTrace(samples, sigma, int(piece.sum()), pixels[piece]))
         return traces, np.isin(components, kept)

@@ -1,14 +1,18 @@
 """Training of the sonar U-Net on simulated pings (``python -m frontends.train sonar``).
 
-Seed 001's recipe where it fits a CPU budget: Dice loss; horizontal flips (p = 0.5), resized
-crops and affine transforms (rotation <= 20 deg, translation <= 50 px, shear <= 20 deg); the
-input is the Wiener-deconvolved fan. Differences, and why: training pairs come from the
-simulator's label masks instead of 114 hand-drawn polygons; the crops are 160 px windows of
-the 512 px network input zoomed by 0.85-1.15, most of them centred on a pipe pixel (seed 001
-resizes crops of 70-100 % of the image back to full size; small windows keep a CPU step cheap
-and the scale near the inference scale, and pipes fill under 1 % of a fan);
-Adam with a cosine learning-rate decay replaces SGD at 1e-4, which would not converge in a
-fifteen-minute budget. Everything is drawn from the seed, on one thread, so the run repeats.
+Seed 001's recipe where it fits a CPU budget (about 30 min of one core): horizontal flips
+(p = 0.5), resized crops and affine transforms (rotation <= 20 deg, translation <= 50 px,
+shear <= 20 deg); the input is the Wiener-deconvolved fan. Differences, and why: training
+pairs come from the simulator's label masks (600 pings of 60 random worlds, gains and
+poses) instead of 114 hand-drawn polygons; the loss is Dice plus binary cross-entropy (Dice
+alone, seed 001's, leaves the probabilities uncalibrated around the 0.5 cut and learns thin
+pipe edges slowly; the cross-entropy term gives every pixel a gradient); the crops are 160 px
+windows of the 512 px network input zoomed by 0.85-1.15, most of them centred on a pipe pixel
+(seed 001 resizes crops of 70-100 % of the image back to full size; small windows keep a CPU
+step cheap and the scale near the inference scale, and pipes fill under 1 % of a fan);
+Adam with a cosine learning-rate decay replaces SGD at 1e-4, which would not converge in
+this budget. Everything is drawn from the seed, on one thread, with deterministic kernels,
+and the weights file holds no timings, so a rerun writes the same bytes.
 """
 
 from __future__ import annotations
@@ -28,7 +32,7 @@ TRAIN_SPLIT = 1000  # dataset seeds: training 1000 + seed, validation 2000 + see
 VALIDATION_SPLIT = 2000
 CHANNELS = (8, 16, 32, 64)
 CROP_PX = 160
-PIPE_CROP_SHARE = 0.7
+PIPE_CROP_SHARE = 0.6
 
 
 def prepare(samples: list[SonarSample], cfg: SonarConfig) -> tuple[np.ndarray, np.ndarray]:
@@ -84,13 +88,15 @@ def _augment_grids(centres: np.ndarray, size: int, rng: np.random.Generator):
     return nnf.affine_grid(theta, (batch, 1, CROP_PX, CROP_PX), align_corners=False)
 
 
-def dice_loss(logits, target, smooth: float = 1.0):
-    """Soft Dice loss over the batch (seed 001)."""
+def segmentation_loss(logits, target, smooth: float = 1.0):
+    """Soft Dice loss over the batch (seed 001) plus the mean binary cross-entropy."""
     import torch
+    import torch.nn.functional as nnf
 
     probability = torch.sigmoid(logits)
     intersection = (probability * target).sum()
-    return 1.0 - (2.0 * intersection + smooth) / (probability.sum() + target.sum() + smooth)
+    dice = 1.0 - (2.0 * intersection + smooth) / (probability.sum() + target.sum() + smooth)
+    return dice + nnf.binary_cross_entropy_with_logits(logits, target)
 
 
 def validation_dice(model, inputs: np.ndarray, masks: np.ndarray, threshold: float) -> float:
@@ -133,7 +139,7 @@ def fit(x_train: np.ndarray, y_train: np.ndarray, steps: int, batch: int, seed: 
         grid = _augment_grids(_crop_centres(y_train, chosen, rng), size, rng)
         x = nnf.grid_sample(images[index], grid, mode="bilinear", align_corners=False)
         y = nnf.grid_sample(targets[index], grid, mode="nearest", align_corners=False)
-        loss = dice_loss(model(x), y)
+        loss = segmentation_loss(model(x), y)
         optimiser.zero_grad()
         loss.backward()
         optimiser.step()
@@ -146,9 +152,9 @@ def fit(x_train: np.ndarray, y_train: np.ndarray, steps: int, batch: int, seed: 
 def train_sonar(
     seed: int = 0,
     out: Path | None = None,
-    train_count: int = 300,
+    train_count: int = 600,
     validation_count: int = 40,
-    steps: int = 1000,
+    steps: int = 4000,
     batch: int = 8,
 ) -> Path:
     """Simulate the data, train the U-Net, write the weights (default: the shipped file)."""
@@ -156,12 +162,14 @@ def train_sonar(
 
     cfg = SonarConfig()
     started = time.perf_counter()
-    train = generate(TRAIN_SPLIT + seed, train_count, progress="simulate training pings")
-    validation = generate(
-        VALIDATION_SPLIT + seed, validation_count, progress="simulate validation pings"
+    # Each split is prepared as soon as it is simulated: the raw pings are not kept.
+    x_train, y_train = prepare(
+        generate(TRAIN_SPLIT + seed, train_count, progress="simulate training pings"), cfg
     )
-    x_train, y_train = prepare(train, cfg)
-    x_val, y_val = prepare(validation, cfg)
+    x_val, y_val = prepare(
+        generate(VALIDATION_SPLIT + seed, validation_count, progress="simulate validation pings"),
+        cfg,
+    )
     simulated_s = time.perf_counter() - started
     model, final_loss = fit(x_train, y_train, steps, batch, seed, cfg.network_size)
     dice = validation_dice(model, x_val, y_val, cfg.mask_threshold)
@@ -180,10 +188,11 @@ def train_sonar(
                 "train_count": train_count,
                 "validation_dice": dice,
                 "final_loss": final_loss,
-                "simulate_s": simulated_s,
-                "wall_s": time.perf_counter() - started,
             },
             handle,
         )
-    print(f"wrote {out}: validation Dice {dice:.3f}, {time.perf_counter() - started:.0f} s")
+    print(
+        f"wrote {out}: validation Dice {dice:.3f}; simulation {simulated_s:.0f} s, "
+        f"total {time.perf_counter() - started:.0f} s"
+    )
     return out

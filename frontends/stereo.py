@@ -1,6 +1,8 @@
 """Stereo / point-cloud frontend (seed 000): a cloud in, pipe and point observations out.
 
-``segment`` (geometric, no training: ``frontends.segmentation``) labels pipe and valve points;
+``segment`` labels pipe and valve points (``StereoConfig.segmentation``: geometric, no training,
+``frontends.segmentation``; learned, the EdgeConv network of ``frontends.stereo_learned``; or
+both, the network's labels confirmed by cylinder fits);
 ``frontends.iea`` extracts runs, valves, elbows, tees and pipe ends; this module turns them into
 ``PipeObservation`` / ``PointObservation`` in the sensor frame with covariances from the
 stereo noise model of the rig (``StereoConfig``): a point triangulated from pixel (u, v) and
@@ -55,10 +57,23 @@ class StereoFrontend:
 
     def __init__(self, cfg: StereoConfig | None = None) -> None:
         self.cfg = cfg or StereoConfig()
+        self._learned = None
+        if self.cfg.segmentation != "geometric":
+            from frontends.stereo_learned import LearnedSegmenter
+
+            self._learned = LearnedSegmenter(self.cfg)
 
     def segment(self, cloud: Cloud) -> Segmentation:
-        """Per-point labels (0 background, 1 pipe, 2 valve) of ``cloud``."""
-        return segment_geometric(cloud, self.cfg)
+        """Per-point labels (0 background, 1 pipe, 2 valve) of ``cloud`` by the configured
+        segmentation (geometric, learned, or learned confirmed by the geometry)."""
+        if self._learned is None:
+            return segment_geometric(cloud, self.cfg)
+        learned = self._learned.segment(cloud)
+        if self.cfg.segmentation == "learned":
+            return learned
+        from frontends.stereo_learned import confirm_with_geometry
+
+        return confirm_with_geometry(cloud.xyz, cloud.rgb, learned.labels, self.cfg)
 
     def run(self, cloud: Cloud) -> StereoResult:
         """Segmentation, IEA and observations of one cloud."""

@@ -19,8 +19,14 @@ def _sonar(seed: int, out: Path | None) -> Path:
     return train_sonar(seed=seed, out=out)
 
 
+def _stereo(seed: int, out: Path | None) -> Path:
+    from frontends.stereo_training import train_stereo
+
+    return train_stereo(seed=seed, out=out)
+
+
 # One entry per trainable frontend: name -> train(seed, out) -> weights path.
-TARGETS: dict[str, Callable[[int, Path | None], Path]] = {"sonar": _sonar}
+TARGETS: dict[str, Callable[[int, Path | None], Path]] = {"sonar": _sonar, "stereo": _stereo}
 
 
 def main(argv: list[str] | None = None) -> None:

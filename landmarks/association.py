@@ -15,6 +15,7 @@ and the extra covariance of the vehicle's drift since a track was last seen.
 
 from __future__ import annotations
 
+import math
 from collections import Counter
 from dataclasses import dataclass, field
 from functools import cache
@@ -35,6 +36,10 @@ def chi2_gate(probability: float, dof: int) -> float:
 
 def mahalanobis2(residual: np.ndarray, covariance: np.ndarray) -> float:
     """Squared Mahalanobis norm of ``residual`` under ``covariance``."""
+    if residual.shape[0] == 2:  # closed form: the general solver's overhead dominates here
+        (a, b), (c, d) = covariance
+        x, y = residual
+        return float((d * x * x - (b + c) * x * y + a * y * y) / (a * d - b * c))
     return float(residual @ np.linalg.solve(covariance, residual))
 
 
@@ -153,12 +158,13 @@ def axis_fit(
 
 def _across(direction: np.ndarray) -> np.ndarray:
     """(3, 2) two unit vectors across ``direction``."""
-    dx, dy, dz = direction
+    dx, dy, dz = direction.tolist()  # plain floats: this runs for every gated run
     # x = helper cross direction, with the helper the axis least aligned with it.
-    x = np.array([0.0, -dz, dy]) if abs(dx) < 0.9 else np.array([dz, 0.0, -dx])
-    x /= np.sqrt(x @ x)
-    y = np.array([dy * x[2] - dz * x[1], dz * x[0] - dx * x[2], dx * x[1] - dy * x[0]])
-    return np.column_stack([x, y])
+    x0, x1, x2 = (0.0, -dz, dy) if abs(dx) < 0.9 else (dz, 0.0, -dx)
+    norm = math.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
+    x0, x1, x2 = x0 / norm, x1 / norm, x2 / norm
+    y0, y1, y2 = dy * x2 - dz * x1, dz * x0 - dx * x2, dx * x1 - dy * x0
+    return np.array([[x0, y0], [x1, y1], [x2, y2]])
 
 
 def _inverse_2x2(m: np.ndarray) -> np.ndarray:
@@ -215,14 +221,23 @@ def _first_to_last(direction: np.ndarray, samples: np.ndarray) -> np.ndarray:
     return direction if direction @ (samples[-1] - samples[0]) >= 0.0 else -direction
 
 
-def cross_offset(
-    samples: np.ndarray, covariances: np.ndarray, point: np.ndarray, basis: np.ndarray
+def cross_offsets(
+    samples: np.ndarray, covariances: np.ndarray, points: np.ndarray, bases: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Information-weighted mean (2,) of the samples' offsets across an axis, and its covariance."""
-    offsets = (samples - point) @ basis
-    info = _inverse_2x2(basis.T @ covariances @ basis)
-    covariance = np.linalg.inv(info.sum(axis=0))
-    return covariance @ (info @ offsets[:, :, None]).sum(axis=0)[:, 0], covariance
+    """Information-weighted mean offsets of the samples across several axes at once.
+
+    ``samples`` (N, 3) with ``covariances`` (N, 3, 3); axis r passes through ``points[r]``
+    with ``bases[r]`` (3, 2) across it. Returns the mean offsets (R, 2) and their
+    covariances (R, 2, 2).
+    """
+    offsets = (
+        np.einsum("nj,rjk->rnk", samples, bases) - np.einsum("rj,rjk->rk", points, bases)[:, None]
+    )
+    across = bases.transpose(0, 2, 1)[:, None] @ covariances[None] @ bases[:, None]  # (R, N, 2, 2)
+    info = _inverse_2x2(across.reshape(-1, 2, 2)).reshape(across.shape)
+    covariance = _inverse_2x2(info.sum(axis=1))
+    mean = np.einsum("rij,rj->ri", covariance, np.einsum("rnij,rnj->ri", info, offsets))
+    return mean, covariance
 
 
 class Associator:
@@ -308,39 +323,30 @@ class Associator:
         ``covariances`` (N, 3, 3) are the world covariances of the samples.
         """
         fit: tuple | None = None  # the observation's own axis, fitted only when needed
-        centre = samples_world.mean(axis=0)
-        radius2 = self.config.search_radius_m**2
         best, best_d2 = None, self._gate(4)
         floor = np.eye(2) * self.config.track_sigma_floor_m**2
         direction_floor = np.eye(2) * self.config.run_direction_sigma_floor_rad**2
-        for run in self.runs:
-            if run.retired:
-                continue
-            to_centre = centre - run.point_world
-            along = to_centre @ run.direction_world
-            if to_centre @ to_centre - along * along > radius2:
-                continue
-            s = (samples_world - run.point_world) @ run.direction_world
-            gap = self.config.pipe_max_gap_m
-            if s.max() < run.s_min - gap or s.min() > run.s_max + gap:
-                continue
-            # A run grows along its axis, but not past an end where a node was seen: beyond
-            # it lies another run (e.g. the next one of a straight line through a valve).
-            end_gap = self.config.pipe_end_gap_m
-            if (run.low_closed and s.min() < run.s_min - end_gap) or (
-                run.high_closed and s.max() > run.s_max + end_gap
-            ):
-                continue
-            basis = run.basis()
-            offset, offset_cov = cross_offset(samples_world, covariances, run.point_world, basis)
-            cross = offset_cov + basis.T @ drift(run) @ basis + run.cross_covariance + floor
-            d2 = mahalanobis2(offset, cross)
+        candidates = self._run_candidates(samples_world)
+        if not candidates:
+            return None
+        bases = np.array([run.basis() for run in candidates])
+        points = np.array([run.point_world for run in candidates])
+        offsets, offset_covs = cross_offsets(samples_world, covariances, points, bases)
+        drifts = np.array([drift(run) for run in candidates])
+        cross = (
+            offset_covs
+            + bases.transpose(0, 2, 1) @ drifts @ bases
+            + np.array([run.cross_covariance for run in candidates])
+            + floor
+        )
+        offset_d2 = np.einsum("ri,rij,rj->r", offsets, _inverse_2x2(cross), offsets)
+        determined = bool((offset_d2 < best_d2).any()) and self.determined(covariances)
+        for run, basis, d2 in zip(candidates, bases, offset_d2.tolist(), strict=True):
             if d2 >= best_d2:
                 continue
-            if not self.determined(covariances):
+            if not determined:
                 # Its own axis is unknown (e.g. sonar elevation): gate on the offset alone.
-                if d2 < best_d2:
-                    best, best_d2 = run, d2
+                best, best_d2 = run, d2
                 continue
             if fit is None:
                 fit = axis_fit(samples_world, covariances)
@@ -354,14 +360,53 @@ class Associator:
                 best, best_d2 = run, d2
         return best
 
+    def _run_candidates(self, samples_world: np.ndarray) -> list[RunTrack]:
+        """The runs near enough a pipe observation to be gated, in one vectorised pass.
+
+        Near: the observation's centre within the search radius of the run's axis, overlapping
+        its seen extent up to ``pipe_max_gap_m``, and not reaching past an end where a node
+        was seen (beyond it lies another run, e.g. the next one of a straight line through a
+        valve) by more than ``pipe_end_gap_m``.
+        """
+        runs = [r for r in self.runs if not r.retired]
+        if not runs:
+            return []
+        table = np.array(
+            [
+                (*r.point_world, *r.direction_world, r.s_min, r.s_max, r.low_closed, r.high_closed)
+                for r in runs
+            ]
+        )
+        points, directions = table[:, :3], table[:, 3:6]
+        run_low, run_high, low_closed, high_closed = table[:, 6:].T
+        to_centre = samples_world.mean(axis=0) - points
+        along = np.einsum("ij,ij->i", to_centre, directions)
+        off_axis2 = np.einsum("ij,ij->i", to_centre, to_centre) - along**2
+        near = off_axis2 <= self.config.search_radius_m**2
+        s = samples_world @ directions.T - np.einsum("ij,ij->i", points, directions)  # (N, runs)
+        s_low, s_high = s.min(axis=0), s.max(axis=0)
+        gap, end_gap = self.config.pipe_max_gap_m, self.config.pipe_end_gap_m
+        overlap = (s_high >= run_low - gap) & (s_low <= run_high + gap)
+        past_end = ((low_closed > 0) & (s_low < run_low - end_gap)) | (
+            (high_closed > 0) & (s_high > run_high + end_gap)
+        )
+        return [runs[i] for i in np.flatnonzero(near & overlap & ~past_end)]
+
     def determined(self, covariances: np.ndarray) -> bool:
         """Whether a pipe observation fixes its own axis: every sample precise in 3-D.
 
         A forward-looking sonar's samples are uncertain by up to metres in elevation, so on
         its own it cannot tell a pipe's tilt: such observations join runs but start none.
         """
-        sigma_max2 = float(np.linalg.eigvalsh(covariances).max())
-        return sigma_max2 <= self.config.run_seed_max_sigma_m**2
+        limit = self.config.run_seed_max_sigma_m**2
+        # The largest eigenvalue lies between the largest diagonal entry and the trace: most
+        # observations are decided by those bounds without an eigendecomposition.
+        diagonals = np.diagonal(covariances, axis1=1, axis2=2)
+        if diagonals.max() > limit:
+            return False
+        if diagonals.sum(axis=1).max() <= limit:
+            return True
+        return float(np.linalg.eigvalsh(covariances).max()) <= limit
 
     def new_run(self, samples_world: np.ndarray, covariances: np.ndarray, frame: int) -> RunTrack:
         """Start a candidate run from one observation."""
@@ -374,7 +419,8 @@ class Associator:
             direction_world=direction,
             direction_cov=direction_cov,
         )
-        _, run.cross_covariance = cross_offset(samples_world, covariances, centroid, run.basis())
+        _, covariance = cross_offsets(samples_world, covariances, centroid[None], run.basis()[None])
+        run.cross_covariance = covariance[0]
         run.extend(samples_world)
         self.runs.append(run)
         return run

@@ -231,6 +231,11 @@ class NavigationConfig(_Section):
     dropout_noise_m_s: float = Field(
         0.1, gt=0.0, description="velocity uncertainty when the DVL has lost bottom lock, m/s"
     )
+    altitude_noise_m: float = Field(
+        0.02,
+        ge=0.0,
+        description="DVL altitude noise, m (bottom-track range of a 1 MHz DVL: ~1-2 cm at 2 m)",
+    )
 
 
 # ------------------------------------------------------------------------------- oracle

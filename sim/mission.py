@@ -16,7 +16,9 @@ the same seed gives byte-identical ground truth, and switching a fault or the se
 off does not change the world, the trajectory or the navigation errors. Sensor frames are
 planned from the ground truth first and rendered by ``sim.sensors.workers`` processes while this
 one simulates the oracle and writes the recording in time order; every frame draws from its
-own stream, so the recording is the same whatever the number of workers.
+own stream, so the recording is the same whatever the number of workers. The workers start
+as soon as the world is laid out (they build their ray-cast scenes while this process flies
+the trajectory and draws the world preview) and draw the sensor previews at the end.
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ import heapq
 import time
 from collections import Counter
 from collections.abc import Iterator
+from contextlib import ExitStack
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -172,34 +175,18 @@ def _sensor_events(frames: Iterator[Any]) -> Iterator[Event]:
                 yield frame.task.stamp_ns, 2, topic, data
 
 
-def simulate(config: InfraslamConfig, out_dir: Path, seed: int) -> SimResult:
-    """Simulate the mission of ``config.sim`` with ``seed`` into ``out_dir`` (see module doc)."""
-    started, cpu_started = time.perf_counter(), time.process_time()
-    out_dir = Path(out_dir)
-    sim = config.sim
-    world = build_world(sim.world, seed)
-    truth = fly(sim, world)
-    nav = navigation.simulate_navigation(
-        sim.navigation, sim.faults, truth, stream(seed, "navigation")
-    )
-    navigation_s = time.perf_counter() - started
-    frames = FrameFaults(sim.faults, stream(seed, "frame-faults"))
-    observation_counts: Counter = Counter()
-    oracle = _OracleStream(config, world, truth, seed, frames, observation_counts)
-    suite = None
-    sensor_frames: Iterator[Any] = iter(())
-    if sim.sensors.enabled:
-        from sim.sensors import SensorSuite  # open3d is loaded only when sensors run
-        from sim.sensors.frames import render_frames
-
-        suite = SensorSuite(world.map, world.seabed, config, stream(seed, "sensors"))
-        tasks = suite.schedule(truth.trajectory.stamps_ns, truth.trajectory.poses)
-        sensor_frames = render_frames(
-            suite, tasks, sim.sensors.workers, (world.map, world.seabed, config, seed)
-        )
-
+def _record(
+    mission_path: Path,
+    config: InfraslamConfig,
+    nav: navigation.Navigation,
+    truth: GroundTruth,
+    oracle: _OracleStream,
+    suite: Any,
+    sensor_frames: Iterator[Any],
+) -> Counter:
+    """Write the recording in time order: navigation, oracle and sensor frames; returns the
+    message count of every topic."""
     topics = config.mission.topics
-    mission_path = out_dir / "mission.mcap"
     message_counts: Counter = Counter()
     with MissionWriter(mission_path) as writer:
         connections = navigation.connections(topics)
@@ -231,6 +218,53 @@ def simulate(config: InfraslamConfig, out_dir: Path, seed: int) -> SimResult:
                 shown_ns = stamp
         progress.n = progress.total  # exactly, whatever the float sum of the updates
         progress.close()
+    return message_counts
+
+
+def simulate(config: InfraslamConfig, out_dir: Path, seed: int) -> SimResult:
+    """Simulate the mission of ``config.sim`` with ``seed`` into ``out_dir`` (see module doc)."""
+    started, cpu_started = time.perf_counter(), time.process_time()
+    out_dir = Path(out_dir)
+    sim = config.sim
+    world = build_world(sim.world, seed)
+    mission_path = out_dir / "mission.mcap"
+    previews: list[Path] = []
+    suite = None
+    with ExitStack() as stack:
+        renderer = None
+        if sim.sensors.enabled:
+            # open3d is loaded only when sensors run. The workers start now and build their
+            # ray-cast worlds while this process simulates the trajectory and navigation.
+            from sim.sensors.frames import FrameRenderer
+
+            renderer = stack.enter_context(
+                FrameRenderer(sim.sensors.workers, (world.map, world.seabed, config, seed))
+            )
+        truth = fly(sim, world)
+        nav = navigation.simulate_navigation(
+            sim.navigation, sim.faults, truth, stream(seed, "navigation")
+        )
+        nav = navigation.with_altitudes(nav, sim.navigation, world.seabed, stream(seed, "altitude"))
+        navigation_s = time.perf_counter() - started
+        if sim.previews:  # while the workers start
+            previews.append(
+                world_preview(
+                    world, nav.truth, nav.dead_reckoning, out_dir / "preview" / "world.png"
+                )
+            )
+        frames = FrameFaults(sim.faults, stream(seed, "frame-faults"))
+        observation_counts: Counter = Counter()
+        oracle = _OracleStream(config, world, truth, seed, frames, observation_counts)
+        sensor_frames: Iterator[Any] = iter(())
+        if renderer is not None:
+            from sim.sensors import SensorSuite
+
+            suite = SensorSuite(world.map, world.seabed, config, stream(seed, "sensors"))
+            tasks = suite.schedule(truth.trajectory.stamps_ns, truth.trajectory.poses)
+            sensor_frames = renderer.frames(suite, tasks)
+        message_counts = _record(mission_path, config, nav, truth, oracle, suite, sensor_frames)
+        if sim.previews and suite is not None:
+            previews += renderer.previews(suite, out_dir / "preview")
 
     map_path = out_dir / "ground_truth" / "map.json"
     atomic_write_json(map_path, world.map.to_json())
@@ -242,13 +276,6 @@ def simulate(config: InfraslamConfig, out_dir: Path, seed: int) -> SimResult:
     )
     resolved = config.model_copy(update={"seed": seed})
     atomic_write_text(out_dir / "config.yaml", dump_config(resolved))
-    previews: list[Path] = []
-    if sim.previews:
-        previews.append(
-            world_preview(world, nav.truth, nav.dead_reckoning, out_dir / "preview" / "world.png")
-        )
-        if suite is not None:
-            previews += suite.previews(out_dir / "preview")
     stats = (
         {}
         if suite is None

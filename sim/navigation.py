@@ -33,13 +33,16 @@ Published (topics from ``mission.topics``):
 - ``depth`` (``geometry_msgs/msg/PoseWithCovarianceStamped``, frame ``map``): ``position.z`` is the
   measured z of ``base_link``; its variance is ``covariance[14]``; every other diagonal entry is
   1e6 (unmeasured).
+- ``altitude`` (``sensor_msgs/msg/Range``, frame ``base_link``): the DVL's bottom-track altitude
+  of ``base_link`` over the seabed relief (rocks and pipes aside: the four beams' footprints are
+  metres apart), ``+inf`` while bottom lock is lost (REP 117: no return).
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -48,11 +51,13 @@ from scipy.spatial.transform import Rotation
 from eval.trajectory import NS_PER_S, Trajectory
 from sim.config import FaultsConfig, NavigationConfig
 from sim.faults import dvl_lock_mask, heading_bias_offsets
+from sim.layout import Seabed
 from sim.vehicle import GroundTruth
 from slam.config import TopicsConfig
 from slam.mission import header, typestore
 
 UNMEASURED_VARIANCE = 1e6
+DVL_MAX_RANGE_M = 50.0  # bottom-track range of a 1 MHz DVL (Range.max_range)
 
 
 @dataclass(frozen=True)
@@ -72,6 +77,7 @@ class Navigation:
     depths_m: np.ndarray  # (N,) measured z of base_link
     depth_variance: float
     dvl_locked: np.ndarray  # (N,) bool
+    altitudes_m: np.ndarray | None = None  # (N,) DVL altitude, inf without bottom lock
 
     def final_error_percent_of_distance(self) -> float:
         """DR final position error as a percentage of the true distance travelled."""
@@ -192,6 +198,17 @@ def simulate_navigation(
         depth_variance=cfg.depth_noise_m**2,
         dvl_locked=locked,
     )
+
+
+def with_altitudes(
+    nav: Navigation, cfg: NavigationConfig, seabed: Seabed, rng: np.random.Generator
+) -> Navigation:
+    """``nav`` with the DVL altitudes over ``seabed`` (drawn from their own ``rng``, so adding
+    them leaves every other navigation draw of a seed as it was)."""
+    positions = nav.truth.positions
+    altitudes = positions[:, 2] - seabed.height(positions[:, 0], positions[:, 1])
+    altitudes = altitudes + rng.normal(0.0, cfg.altitude_noise_m, altitudes.size)
+    return replace(nav, altitudes_m=np.where(nav.dvl_locked, altitudes, np.inf))
 
 
 def _gauss_markov(
@@ -319,11 +336,23 @@ def _depth(stamp_ns: int, z_m: float, variance: float) -> Any:
     )
 
 
+def _altitude(stamp_ns: int, altitude_m: float, max_range_m: float) -> Any:
+    return typestore(2).types["sensor_msgs/msg/Range"](
+        header=header(stamp_ns, "base_link"),
+        radiation_type=0,  # ULTRASOUND: the only acoustic choice Range has
+        field_of_view=0.0,
+        min_range=0.0,
+        max_range=max_range_m,
+        range=altitude_m,
+    )
+
+
 NAVIGATION_TYPES = {
     "odometry": "nav_msgs/msg/Odometry",
     "ground_truth": "nav_msgs/msg/Odometry",
     "imu": "sensor_msgs/msg/Imu",
     "depth": "geometry_msgs/msg/PoseWithCovarianceStamped",
+    "altitude": "sensor_msgs/msg/Range",
 }
 
 
@@ -378,3 +407,6 @@ def messages(nav: Navigation, topics: TopicsConfig) -> Iterator[tuple[int, str, 
             )
         if topics.depth:
             yield stamp, topics.depth, _depth(stamp, float(nav.depths_m[k]), nav.depth_variance)
+        if topics.altitude and nav.altitudes_m is not None:
+            altitude = float(nav.altitudes_m[k])
+            yield stamp, topics.altitude, _altitude(stamp, altitude, DVL_MAX_RANGE_M)

@@ -20,6 +20,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from functools import cache
 from typing import Any
 
 import gtsam
@@ -53,7 +54,7 @@ from landmarks.map import build_map, point_id
 from landmarks.types import LandmarkMap
 from slam import factors
 from slam.backend_config import BackendConfig
-from slam.graph import FactorRecord, L, N, R, SlamGraph, X
+from slam.graph import FactorRecord, L, N, R, SlamGraph, X, symbol_chr
 from slam.keyframes import Keyframe, KeyframeEdge, Keyframer, compose_covariance
 
 _NODE_KIND = {
@@ -74,7 +75,7 @@ def _psd(matrix: np.ndarray) -> np.ndarray:
 
 def _point_jacobian(rotation: np.ndarray, p_local: np.ndarray) -> np.ndarray:
     """d(T p)/d(xi) (3, 6) for a right perturbation of ``T`` with rotation ``rotation``."""
-    return rotation @ np.hstack([-factors.skew(p_local), np.eye(3)])
+    return np.hstack([rotation @ -factors.skew(p_local), rotation])
 
 
 @dataclass
@@ -111,6 +112,7 @@ class BackendResult:
     update_ms: list[float]
     backend_s: float
     stats: dict[str, int]
+    backend_cpu_s: float  # process CPU time inside the backend (backend_s is wall time)
 
 
 class Backend:
@@ -144,6 +146,7 @@ class Backend:
         self._final: gtsam.Values | None = None
         self._costs = (float("nan"), float("nan"))
         self._busy_s = 0.0
+        self._busy_cpu_s = 0.0
         self.stats = {
             "keyframes": 0,
             "observations": 0,
@@ -165,7 +168,7 @@ class Backend:
 
     def add_odometry(self, odometry: Odometry) -> None:
         """One DR increment; makes (and optimises) a keyframe when a threshold is crossed."""
-        start = time.perf_counter()
+        start, start_cpu = time.perf_counter(), time.process_time()
         if self.keyframer is None:
             self.keyframer = Keyframer(self.config.keyframes, self.world_T_body0, odometry.start_ns)
             sigmas = np.asarray(self.config.dead_reckoning.initial_sigmas)
@@ -177,6 +180,7 @@ class Backend:
         if edge is not None:
             self._new_keyframe(edge)
         self._busy_s += time.perf_counter() - start
+        self._busy_cpu_s += time.process_time() - start_cpu
 
     def add_absolute(self, measurement: AbsoluteMeasurement) -> None:
         """Depth, roll/pitch or a position fix; attached to the keyframe nearest in time."""
@@ -324,7 +328,7 @@ class Backend:
         p_body = points @ body_T_sensor[:3, :3].T + body_T_sensor[:3, 3]
         p_kf = p_body @ kf_T_body[:3, :3].T + kf_T_body[:3, 3]
         R_ks = kf_T_sensor[:3, :3]
-        cov_kf = np.einsum("ij,njk,lk->nil", R_ks, covs, R_ks)
+        cov_kf = R_ks @ covs @ R_ks.T
         # The DR delta's uncertainty moves each point by d(T p)/d(xi) = R [-[p]x, I].
         jac = np.concatenate(
             [
@@ -681,7 +685,7 @@ class Backend:
     def _value(self, key: int) -> Any:
         if self._final is not None and self._final.exists(key):
             reader = {"x": "Pose3", "r": "Pose3", "l": "Point3", "n": "OrientedPlane3"}
-            return getattr(self._final, f"at{reader[chr(gtsam.Symbol(key).chr())]}")(key)
+            return getattr(self._final, f"at{reader[symbol_chr(key)]}")(key)
         return self.graph.value(key)
 
     def trajectory(self) -> Trajectory:
@@ -708,7 +712,7 @@ class Backend:
 
     def finish(self) -> BackendResult:
         """Process what is left, then refine with batch Levenberg-Marquardt."""
-        start = time.perf_counter()
+        start, start_cpu = time.perf_counter(), time.process_time()
         if self.keyframer is not None:
             self._process_observations(None)
             self._review_loops(self.keyframer.last.index)
@@ -729,6 +733,7 @@ class Backend:
                 cost = float(self.graph.active_graph().error(self.graph.estimate()))
                 self._costs = (cost, cost)
         self._busy_s += time.perf_counter() - start
+        self._busy_cpu_s += time.process_time() - start_cpu
         return BackendResult(
             trajectory=self.trajectory(),
             dr_trajectory=self.dr_trajectory(),
@@ -738,12 +743,19 @@ class Backend:
             update_ms=list(self.graph.update_ms),
             backend_s=self._busy_s,
             stats=dict(self.stats),
+            backend_cpu_s=self._busy_cpu_s,
         )
 
     @property
     def busy_s(self) -> float:
         """Wall time spent inside the backend so far, seconds."""
         return self._busy_s
+
+    @property
+    def busy_cpu_s(self) -> float:
+        """Process CPU time spent inside the backend so far, seconds (unlike ``busy_s``, not
+        inflated when other processes share the cores)."""
+        return self._busy_cpu_s
 
 
 class _Estimate:
@@ -798,5 +810,11 @@ def _resample(
     """At most ``max_samples`` axis samples, evenly spread and keeping both ends."""
     if axis.shape[0] <= max_samples:
         return axis, covs
-    keep = np.unique(np.round(np.linspace(0, axis.shape[0] - 1, max_samples)).astype(int))
+    keep = _spread(axis.shape[0], max_samples)
     return axis[keep], covs[keep]
+
+
+@cache
+def _spread(count: int, max_samples: int) -> np.ndarray:
+    """Indices of ``max_samples`` of ``count`` samples, evenly spread, both ends kept."""
+    return np.unique(np.round(np.linspace(0, count - 1, max_samples)).astype(int))

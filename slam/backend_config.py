@@ -188,7 +188,13 @@ class SolverConfig(BaseModel):
     model_config = _STRICT
 
     relinearize_threshold: float = Field(
-        0.01, gt=0.0, description="iSAM2 relinearisation threshold of keyframe poses (m, rad)"
+        0.01, gt=0.0, description="iSAM2 relinearisation threshold of keyframe pose rotations, rad"
+    )
+    relinearize_translation_threshold: float = Field(
+        0.05,
+        gt=0.0,
+        description="iSAM2 relinearisation threshold of keyframe pose translations, m (the "
+        "factors are nearly linear in it; a loop closure shifts hundreds of poses by cm)",
     )
     landmark_relinearize_threshold: float = Field(
         0.02, gt=0.0, description="iSAM2 relinearisation threshold of landmarks (m, rad)"

@@ -494,7 +494,9 @@ def run_command(
         Literal["oracle", "sensors"],
         typer.Option(
             "--frontends",
-            help="oracle: the simulator's oracle observation topics; sensors: the frontends",
+            help="oracle: the simulator's oracle observation topics; sensors: the stereo and "
+            "sonar frontends on mission.topics' sensor topics (frontends.runner.workers "
+            "processes; LiDAR and camera have no frontend yet and are skipped)",
         ),
     ] = "oracle",
     out: Annotated[
@@ -506,9 +508,14 @@ def run_command(
     """Run the SLAM backend over a mission and write the run folder: config.yaml,
     trajectory_slam.tum, trajectory_dr.tum, trajectory_gt.tum (with ground truth), map.json
     and metrics.json (against DIR/ground_truth/map.json when it is next to the mission).
+    With --frontends sensors, metrics.json also says what each frontend did (frames, failed
+    frames, observations, CPU time) and which topics it skipped.
 
     Example: infraslam simulate --seed 11 -o sim11 &&
     infraslam run sim11/mission.mcap --frontends oracle -o runs/sim11
+
+    Example (sonar only): INFRASLAM_FRONTENDS__STEREO__ENABLED=false
+    infraslam run sim11/mission.mcap --frontends sensors -o runs/sim11-sonar
     """
     from slam.pipeline import run_mission
 
@@ -518,6 +525,11 @@ def run_command(
         echo_json(metrics)
         return
     typer.echo(f"run folder: {result.run_dir}")
+    for topic, stats in metrics.get("frontends", {}).get("topics", {}).items():
+        typer.echo(
+            f"  {topic}: {stats['frames']} frames ({stats['failed']} failed), "
+            f"{stats['observations']} observations"
+        )
     trajectory = metrics.get("trajectory", {})
     if trajectory:
         slam, dr = trajectory["slam"]["ate_rmse_m"], trajectory["dr"]["ate_rmse_m"]

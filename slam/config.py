@@ -104,6 +104,11 @@ class TopicsConfig(StrictModel):
         "/nav/depth",
         description="depth sensor, geometry_msgs/PoseWithCovarianceStamped z (optional)",
     )
+    altitude: str = Field(
+        "/nav/altitude",
+        description="DVL altitude over the seabed, sensor_msgs/Range (optional; +inf: no bottom "
+        "lock, REP 117); the sonar frontend's flat seabed uses it",
+    )
     stereo_cloud: str = Field(
         "/stereo/points", description="stereo point cloud, sensor_msgs/PointCloud2"
     )

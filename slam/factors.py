@@ -34,8 +34,21 @@ def skew(v: np.ndarray) -> np.ndarray:
 
 
 def whitening(covariances: np.ndarray) -> np.ndarray:
-    """Stacked whitening matrices ``W`` with ``W C W^T = I`` for (N, k, k) covariances."""
-    return np.linalg.inv(np.linalg.cholesky(covariances))
+    """Stacked whitening matrices ``W`` with ``W C W^T = I`` for (N, k, k) covariances.
+
+    ``W`` is the inverse of the lower Cholesky factor; for 2 x 2 (a pipe sample's cross-axis
+    covariance, once per sample of every pipe observation) in closed form.
+    """
+    covariances = np.asarray(covariances, dtype=float)
+    if covariances.shape[-1] != 2:
+        return np.linalg.inv(np.linalg.cholesky(covariances))
+    l00 = np.sqrt(covariances[..., 0, 0])
+    l10 = covariances[..., 1, 0] / l00
+    l11 = np.sqrt(covariances[..., 1, 1] - l10 * l10)
+    weights = np.zeros(covariances.shape)
+    weights[..., 0, 0], weights[..., 1, 1] = 1.0 / l00, 1.0 / l11
+    weights[..., 1, 0] = -l10 / (l00 * l11)
+    return weights
 
 
 def gaussian(covariance: np.ndarray) -> gtsam.noiseModel.Gaussian:
@@ -135,8 +148,25 @@ def line_frame_covariances(
 ) -> np.ndarray:
     """(N, 2, 2) covariances of body-frame samples across a run's axis (line x/y)."""
     line_R_body = world_R_line.T @ world_R_body
-    full = np.einsum("ij,njk,lk->nil", line_R_body, covariances_body, line_R_body)
+    full = line_R_body @ covariances_body @ line_R_body.T
     return full[:, :2, :2]
+
+
+# d q / d (line perturbation), rows x and y of ``[[q]x, -I]``, as ``q @ _LINE_B + _LINE_C``
+# flattened to (2 * 6,): one matrix product instead of filling entries one by one.
+_LINE_B = np.zeros((3, 12))
+_LINE_B[2, 1], _LINE_B[1, 2], _LINE_B[2, 6], _LINE_B[0, 8] = -1.0, 1.0, 1.0, -1.0
+_LINE_C = np.zeros(12)
+_LINE_C[3] = _LINE_C[10] = -1.0
+
+
+def pipe_levers(samples_body: np.ndarray) -> np.ndarray:
+    """(N, 3, 6) ``[-[p_i]x, I]``: d(R p_i + t)/d(body perturbation) up to the body rotation."""
+    samples_body = np.asarray(samples_body, dtype=float)
+    levers = np.zeros((samples_body.shape[0], 3, 6))
+    levers[:, :, :3] = -skew(samples_body)
+    levers[:, :, 3:] = np.eye(3)
+    return levers
 
 
 def pipe_error(
@@ -145,34 +175,30 @@ def pipe_error(
     world_T_body: gtsam.Pose3,
     world_T_line: gtsam.Pose3,
     want_jacobians: bool = False,
-    skew_samples: np.ndarray | None = None,
+    levers: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
     """Whitened point-to-line residuals (2N,) of body samples against a run, with Jacobians.
 
     ``weights`` are (N, 2, 2) whitening matrices of the cross-axis residuals. The residual of
     sample i is ``W_i P q_i`` with ``q_i = line_R^T (body_R p_i + body_t - line_t)`` and ``P``
     keeping x, y. Jacobians (2N, 6) are with respect to the body pose and the line pose.
-    ``skew_samples`` (N, 3, 3), ``skew(samples_body)``, may be passed precomputed.
+    ``levers`` (:func:`pipe_levers` of the samples) may be passed precomputed. Written with
+    as few numpy calls as possible: iSAM2 and the batch refinement call it from C++ for every
+    relinearisation, and with a handful of samples the call overhead is what costs.
     """
-    R_x, t_x = world_T_body.rotation().matrix(), world_T_body.translation()
-    R_l, t_l = world_T_line.rotation().matrix(), world_T_line.translation()
-    q = (samples_body @ R_x.T + (t_x - t_l)) @ R_l  # (N, 3) samples in the line frame
+    line_T_body = world_T_line.between(world_T_body).matrix()
+    line_R_body = line_T_body[:3, :3]
+    q = samples_body @ line_R_body.T + line_T_body[:3, 3]
     residual = (weights @ q[:, :2, None]).reshape(-1)
     if not want_jacobians:
         return residual, None, None
     n = samples_body.shape[0]
-    cross_R_body = (R_l.T @ R_x)[:2]  # the two cross-axis rows of line_R_body
-    if skew_samples is None:
-        skew_samples = skew(samples_body)
-    dq_dx = np.empty((n, 2, 6))
-    dq_dx[:, :, :3] = -(cross_R_body @ skew_samples)
-    dq_dx[:, :, 3:] = cross_R_body
-    # Rows x, y of [[q]x, -I]: d q / d line perturbation.
-    dq_dl = np.zeros((n, 2, 6))
-    dq_dl[:, 0, 1], dq_dl[:, 0, 2] = -q[:, 2], q[:, 1]
-    dq_dl[:, 1, 0], dq_dl[:, 1, 2] = q[:, 2], -q[:, 0]
-    dq_dl[:, 0, 3] = dq_dl[:, 1, 4] = -1.0
-    return residual, (weights @ dq_dx).reshape(2 * n, 6), (weights @ dq_dl).reshape(2 * n, 6)
+    if levers is None:
+        levers = pipe_levers(samples_body)
+    # [d q_xy / d body | d q_xy / d line] (N, 2, 12), whitened in one product.
+    dq = np.concatenate([line_R_body[:2] @ levers, (q @ _LINE_B + _LINE_C).reshape(n, 2, 6)], 2)
+    jacobian = (weights @ dq).reshape(2 * n, 12)
+    return residual, jacobian[:, :6], jacobian[:, 6:]
 
 
 def pipe_factor(
@@ -185,16 +211,16 @@ def pipe_factor(
     """One factor for one pipe observation: 2 point-to-line residuals per axis sample."""
     samples_body = np.asarray(samples_body, dtype=float)
     weights = np.asarray(weights, dtype=float)
-    skew_samples = skew(samples_body)
+    levers = pipe_levers(samples_body)
 
     def error(factor: gtsam.CustomFactor, values: gtsam.Values, H: list | None) -> np.ndarray:
         residual, J_x, J_l = pipe_error(
             samples_body,
             weights,
-            values.atPose3(factor.keys()[0]),
-            values.atPose3(factor.keys()[1]),
+            values.atPose3(pose_key),
+            values.atPose3(run_key),
             want_jacobians=H is not None,
-            skew_samples=skew_samples,
+            levers=levers,
         )
         if H is not None:
             H[0], H[1] = J_x, J_l

@@ -41,6 +41,15 @@ def N(index: int) -> int:
 
 
 _READERS = {"x": "Pose3", "r": "Pose3", "l": "Point3", "n": "OrientedPlane3"}
+_DIMS = {"x": 6, "r": 6, "l": 3, "n": 3}  # tangent dimension of each variable kind
+# Levenberg-Marquardt schedule (GTSAM's defaults).
+_LM_LAMBDA_INITIAL, _LM_LAMBDA_FACTOR, _LM_LAMBDA_MAX = 1e-5, 10.0, 1e5
+_LM_TOLERANCE = 1e-5  # relative and absolute cost decrease that ends the iterations
+
+
+def symbol_chr(key: int) -> str:
+    """The symbol letter of a key (GTSAM keeps it in the key's top 8 bits)."""
+    return chr(key >> 56)
 
 
 @dataclass
@@ -62,16 +71,26 @@ class SlamGraph:
         self.config = config
         params = gtsam.ISAM2Params()
         thresholds = gtsam.ISAM2ThresholdMap()
-        for symbol, dim, threshold in (
-            ("x", 6, config.relinearize_threshold),
-            ("l", 3, config.landmark_relinearize_threshold),
-            ("r", 6, config.landmark_relinearize_threshold),
-            ("n", 3, config.landmark_relinearize_threshold),
+        landmark = config.landmark_relinearize_threshold
+        pose = np.repeat(
+            [config.relinearize_threshold, config.relinearize_translation_threshold], 3
+        )
+        for symbol, threshold in (
+            ("x", pose),  # Pose3 tangent order: rotation, then translation
+            ("l", np.full(3, landmark)),
+            ("r", np.full(6, landmark)),
+            ("n", np.full(3, landmark)),
         ):
-            thresholds.insert((symbol, np.full(dim, threshold)))
+            thresholds.insert((symbol, threshold))
         params.setRelinearizeThreshold(thresholds)
         params.relinearizeSkip = config.relinearize_skip
         self.isam = gtsam.ISAM2(params)
+        # pybind11 copies a ``const Values&`` it hands to a Python callback (our custom
+        # factors) unless that very Values is already a Python object. iSAM2 returns its
+        # linearisation point by reference: holding it makes every relinearisation reuse it
+        # instead of copying the whole estimate once per custom-factor evaluation (which made
+        # the backend quadratic in the mission length).
+        self._theta = self.isam.getLinearizationPoint()
         self.records: list[FactorRecord] = []
         self._new_records: list[FactorRecord] = []
         self._new_values = gtsam.Values()
@@ -80,6 +99,7 @@ class SlamGraph:
         self.updates = 0
         self.update_ms: list[float] = []
         self._marginals: dict[int, tuple[int, np.ndarray]] = {}
+        self._values: dict[int, Any] = {}  # estimates read since the last iSAM2 step
 
     # ------------------------------------------------------------ building
 
@@ -120,6 +140,7 @@ class SlamGraph:
         params.removeFactorIndices = [r.isam_index for r in self._to_remove]
         start = time.perf_counter()
         result = self.isam.update(graph, self._new_values, params)
+        self._values = {}
         elapsed_ms = (time.perf_counter() - start) * 1e3
         for record, index in zip(self._new_records, result.getNewFactorsIndices(), strict=True):
             record.isam_index = int(index)
@@ -136,18 +157,30 @@ class SlamGraph:
     def relinearise(self) -> None:
         """One more iSAM2 step with nothing new (relinearises what moved since the last)."""
         self.isam.update()
+        self._values = {}
 
     # ------------------------------------------------------------ reading
 
     def value(self, key: int) -> Any:
-        """The current estimate of one variable (typed by its symbol)."""
-        reader = _READERS[chr(gtsam.Symbol(key).chr())]
+        """The current estimate of one variable (typed by its symbol).
+
+        Cached until the next iSAM2 step: the association of one keyframe's observations
+        reads the same few poses and landmarks many times, and the estimate only changes in
+        an update.
+        """
+        cached = self._values.get(key)
+        if cached is not None:
+            return cached
+        reader = _READERS[symbol_chr(key)]
         if not self.isam.valueExists(key):
-            return getattr(self._new_values, f"at{reader}")(key)
-        if reader == "OrientedPlane3":  # no typed single-key estimate in the wrapper for planes
-            linear = self.isam.getLinearizationPoint().atOrientedPlane3(key)
-            return linear.retract(self.isam.getDelta().at(key))
-        return getattr(self.isam, f"calculateEstimate{reader}")(key)
+            value = getattr(self._new_values, f"at{reader}")(key)
+        elif reader == "OrientedPlane3":  # no typed single-key estimate in the wrapper for planes
+            linear = self._theta.atOrientedPlane3(key)
+            value = linear.retract(self.isam.getDelta().at(key))
+        else:
+            value = getattr(self.isam, f"calculateEstimate{reader}")(key)
+        self._values[key] = value
+        return value
 
     def values_of(self, keys: list[int]) -> gtsam.Values:
         """A Values holding the current estimate of ``keys``."""
@@ -194,10 +227,40 @@ class SlamGraph:
         return failed
 
     def batch_refine(self, max_iterations: int) -> tuple[gtsam.Values, float, float]:
-        """Levenberg-Marquardt from the iSAM2 estimate: (values, iSAM2 cost, batch cost)."""
+        """Levenberg-Marquardt from the iSAM2 estimate: (values, iSAM2 cost, batch cost).
+
+        The iterations run here rather than in ``gtsam.LevenbergMarquardtOptimizer``: that
+        optimiser evaluates the factors on Values it owns, which pybind11 copies whole for
+        every custom-factor call (see ``__init__``); here every linearisation and error
+        evaluation sees a Values Python holds. The schedule is GTSAM's default one: damping
+        ``lambda I`` from 1e-5, x10 after a rejected step and /10 after an accepted one,
+        stopping when the cost decrease is below 1e-5 (relative or absolute) or lambda
+        passes 1e5.
+        """
         graph = self.active_graph()
-        initial = self.estimate()
-        params = gtsam.LevenbergMarquardtParams()
-        params.setMaxIterations(max_iterations)
-        result = gtsam.LevenbergMarquardtOptimizer(graph, initial, params).optimize()
-        return result, float(graph.error(initial)), float(graph.error(result))
+        values = self.estimate()
+        initial_cost = cost = float(graph.error(values))
+        keys = values.keys()  # a KeyVector, not a dict
+        dims = {key: _DIMS[symbol_chr(key)] for key in keys}
+        damping = _LM_LAMBDA_INITIAL
+        for _ in range(max_iterations):
+            linear = graph.linearize(values)
+            while damping <= _LM_LAMBDA_MAX:
+                damped = gtsam.GaussianFactorGraph()
+                damped.push_back(linear)
+                for key, dim in dims.items():
+                    noise = gtsam.noiseModel.Isotropic.Sigma(dim, 1.0 / np.sqrt(damping))
+                    damped.add(gtsam.JacobianFactor(key, np.eye(dim), np.zeros(dim), noise))
+                candidate = values.retract(damped.optimize())
+                candidate_cost = float(graph.error(candidate))
+                if candidate_cost <= cost:
+                    break
+                damping *= _LM_LAMBDA_FACTOR
+            else:
+                break  # no damping makes progress: at the optimum to numerical precision
+            decrease = cost - candidate_cost
+            values, cost = candidate, candidate_cost
+            damping /= _LM_LAMBDA_FACTOR
+            if decrease < _LM_TOLERANCE or decrease < _LM_TOLERANCE * (cost + decrease):
+                break
+        return values, initial_cost, cost

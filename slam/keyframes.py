@@ -25,6 +25,14 @@ def compose_covariance(cov_ab: np.ndarray, b_T_c: np.ndarray, cov_bc: np.ndarray
     return adjoint @ cov_ab @ adjoint.T + cov_bc
 
 
+def _rigid_inverse(a_T_b: np.ndarray) -> np.ndarray:
+    """``b_T_a`` of a 4 x 4 rigid transform (transpose, not a general inverse)."""
+    b_T_a = np.eye(4)
+    b_T_a[:3, :3] = a_T_b[:3, :3].T
+    b_T_a[:3, 3] = -(a_T_b[:3, :3].T @ a_T_b[:3, 3])
+    return b_T_a
+
+
 @dataclass(frozen=True)
 class Keyframe:
     """A keyframe: its index, stamp and DR pose."""
@@ -77,7 +85,7 @@ class Keyframer:
         self._stamps.append(int(odometry.end_ns))
         self._poses.append(pose)
         last = self.last
-        delta = np.linalg.inv(last.world_T_body_dr) @ pose
+        delta = _rigid_inverse(last.world_T_body_dr) @ pose
         angle = np.linalg.norm(gtsam.Rot3.Logmap(gtsam.Rot3(delta[:3, :3])))
         if (
             np.linalg.norm(delta[:3, 3]) < self.config.distance_m
@@ -122,5 +130,5 @@ class Keyframer:
             keyframe, interval = before, self._open_covariance
             span = max(self.latest_stamp_ns - before.stamp_ns, 1)
         fraction = min(abs(stamp_ns - keyframe.stamp_ns) / max(span, 1), 1.0)
-        keyframe_T_body = np.linalg.inv(keyframe.world_T_body_dr) @ self.dr_pose(stamp_ns)
+        keyframe_T_body = _rigid_inverse(keyframe.world_T_body_dr) @ self.dr_pose(stamp_ns)
         return keyframe, keyframe_T_body, fraction * interval

@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 from rosbags.highlevel import AnyReader, AnyReaderError
-from rosbags.rosbag2 import StoragePlugin, Writer
+from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from rosbags.typesys.store import Typestore
 from scipy.spatial.transform import Rotation
@@ -273,11 +273,14 @@ def suggest_topics(topics: Sequence[TopicInfo]) -> dict[str, str]:
 
 
 class MissionWriter:
-    """Write a ROS2 MCAP file through rosbags.
+    """Write a ROS2 MCAP file through rosbags, its chunks zstd-compressed.
 
     rosbags writes a bag folder (metadata.yaml + .mcap); the single ``.mcap`` inside is moved
     to ``path`` when the writer closes without error, so a crash never leaves a half-written
-    file under the final name. Usage::
+    file under the final name. Chunk compression is MCAP's own (``CompressionMode.STORAGE``:
+    each chunk zstd-compressed, messages stored plain), which rosbags and the ``mcap`` library
+    read directly; simulated missions shrink to about half (label images and masks to a few
+    percent, noisy sonar images and clouds much less). Usage::
 
         with MissionWriter(out / "mission.mcap") as writer:
             writer.add_topic("/nav/odometry", "nav_msgs/msg/Odometry")
@@ -291,6 +294,7 @@ class MissionWriter:
         self.typestore = typestore(2)
         self._tmp_root = Path(tempfile.mkdtemp(prefix=".mission-", dir=self._parent()))
         self._writer = Writer(self._tmp_root / "bag", version=9, storage_plugin=StoragePlugin.MCAP)
+        self._writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
         self._connections: dict[str, Any] = {}
 
     def _parent(self) -> Path:

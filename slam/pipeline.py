@@ -2,14 +2,19 @@
 :class:`slam.backend.Backend`, and write the run folder (DESIGN.md, "Outputs of a run").
 
 ``mission_inputs`` turns a recording into time-ordered :class:`MissionInput` items (DR
-increments, depth and attitude, landmark observations, ground truth); ``MissionState``
-feeds them to a backend and keeps what was built when a run fails midway; ``run_mission``
-does both and writes trajectories, map, metrics, exports, report and recording.
+increments, depth and attitude, landmark observations, ground truth); the observations come
+from the simulator's oracle topics or from the sensor frontends (``frontends.runner``, run in
+worker processes ahead of the backend). ``MissionState`` feeds the items to a backend and
+keeps what was built when a run fails midway; ``run_mission`` does both and writes
+trajectories, map, metrics, exports, report and recording.
 """
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+import logging
+import math
+import time
+from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -22,6 +27,7 @@ from eval.config import EvaluationConfig
 from eval.map_metrics import evaluate_map, transform_map
 from eval.metrics import evaluate as evaluate_trajectory
 from eval.trajectory import Trajectory, format_tum
+from frontends.base import NavigationContext
 from frontends.observations import (
     AttitudeMeasurement,
     DepthMeasurement,
@@ -30,12 +36,18 @@ from frontends.observations import (
 )
 from frontends.oracle import ORACLE_MSGTYPE
 from frontends.oracle import decode as decode_oracle
+from frontends.runner import FrontendRunner, FrontendStats, Selection, SensorFrame, select_frontends
 from landmarks.types import LandmarkMap
 from slam.backend import Backend, BackendResult
 from slam.backend_config import BackendConfig
 from slam.config import InfraslamConfig, dump_config
-from slam.mission import Mission, MissionError, pose_to_matrix, stamp_to_ns
+from slam.mission import Mission, MissionError, TopicInfo, pose_to_matrix, stamp_to_ns
 from slam.runfolder import atomic_write_json, atomic_write_text, create_run_folder, mission_name
+
+logger = logging.getLogger(__name__)
+# A DVL altitude older than this (bottom lock lost since) is not given to a frontend, which
+# then falls back to its configured altitude.
+ALTITUDE_MAX_AGE_NS = 1_000_000_000
 
 
 @dataclass
@@ -97,25 +109,28 @@ class MissionRun:
     metrics: dict[str, Any]
 
 
-def _observation_topics(mission: Mission, config: InfraslamConfig, frontends: str) -> list[str]:
-    if frontends == "oracle":
-        prefix = config.mission.topics.oracle_prefix.rstrip("/") + "/"
-        topics = [
-            t.name
-            for t in mission.topics()
-            if t.name.startswith(prefix) and t.msgtype == ORACLE_MSGTYPE
-        ]
-        if not topics:
-            raise MissionError(
-                f"{mission.path}: no oracle topics under {prefix!r} (std_msgs/msg/String); "
-                "record the mission with the simulator or use --frontends sensors"
-            )
-        return topics
-    raise MissionError(
-        f"{mission.path}: --frontends sensors is not available: no sensor frontend is wired "
-        "into the backend yet (frontends/stereo.py and frontends/sonar.py have no common "
-        "per-message interface the backend can call); use --frontends oracle"
-    )
+def _oracle_topics(path: Path, infos: Sequence[TopicInfo], config: InfraslamConfig) -> list[str]:
+    prefix = config.mission.topics.oracle_prefix.rstrip("/") + "/"
+    topics = [t.name for t in infos if t.name.startswith(prefix) and t.msgtype == ORACLE_MSGTYPE]
+    if not topics:
+        raise MissionError(
+            f"{path}: no oracle topics under {prefix!r} (std_msgs/msg/String); "
+            "record the mission with the simulator or use --frontends sensors"
+        )
+    return topics
+
+
+def _sensor_selection(path: Path, infos: Sequence[TopicInfo], config: InfraslamConfig) -> Selection:
+    selection = select_frontends(config, infos)
+    for line in selection.skipped:
+        logger.warning("%s", line)
+    if not selection.streams:
+        skipped = "; ".join(selection.skipped) or "none of mission.topics' sensor topics is there"
+        raise MissionError(
+            f"{path}: --frontends sensors: no topic of the recording has a frontend ({skipped}); "
+            "set mission.topics.stereo_cloud / sonar_image, or use --frontends oracle"
+        )
+    return selection
 
 
 def run_mission(
@@ -132,14 +147,15 @@ def run_mission(
     ``metrics.json``. When the run fails midway, what was computed so far is written (with
     ``metrics.json`` saying ``"complete": false``) and the error is raised again.
     """
+    started = time.perf_counter()
     mission_path = Path(mission_path)
     name = config.mission.name or mission_name(mission_path)
     out = Path(run_dir) if run_dir is not None else create_run_folder(config.output.root, name)
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_text(out / "config.yaml", dump_config(config))
-    state = MissionState(config)
+    state = MissionState(config, frontends=FrontendStats() if frontends == "sensors" else None)
     try:
-        for item in mission_inputs(mission_path, config, frontends, progress):
+        for item in mission_inputs(mission_path, config, frontends, progress, state.frontends):
             state.apply(item)
         if state.backend is None:
             raise MissionError(
@@ -147,6 +163,7 @@ def run_mission(
                 f"{config.mission.topics.odometry!r}"
             )
         state.result = state.backend.finish()
+        state.wall_s = time.perf_counter() - started
     except BaseException as error:
         failure = {"complete": False, "error": f"{type(error).__name__}: {error}"}
         try:
@@ -175,43 +192,113 @@ class MissionInput:
 def mission_inputs(
     mission_path: str | Path,
     config: InfraslamConfig,
-    frontends: str = "oracle",
+    frontends: Literal["oracle", "sensors"] = "oracle",
     progress: bool = True,
+    stats: FrontendStats | None = None,
 ) -> Iterator[MissionInput]:
-    """Decode a recording into backend inputs, in time order (tqdm progress)."""
+    """Decode a recording into backend inputs, in time order (tqdm progress).
+
+    ``frontends`` ``oracle`` reads the simulator's oracle topics; ``sensors`` runs the frontend
+    of every sensor topic that has one (``frontends.runner``; ``stats``, when given, collects
+    what each did) and logs one line for each sensor topic it skips.
+    """
+    if frontends not in ("oracle", "sensors"):
+        raise ValueError(f"frontends: expected 'oracle' or 'sensors', got {frontends!r}")
+    mission_path = Path(mission_path)
     topics = config.mission.topics
-    dead_reckoning = _DeadReckoningStream(config.backend)
-    started = False
-    waiting: list[LandmarkObservation] = []  # observations before the first odometry
     with Mission(mission_path) as mission:
-        observation_topics = _observation_topics(mission, config, frontends)
         if not mission.has_topic(topics.odometry):
             raise MissionError(f"{mission_path}: odometry topic {topics.odometry!r} not found")
-        optional = [
-            t for t in (topics.imu, topics.depth, topics.ground_truth) if mission.has_topic(t)
-        ]
-        wanted = [topics.odometry, *optional, *observation_topics]
         infos = mission.topics()
+        selection = None
+        if frontends == "oracle":
+            sources = _oracle_topics(mission_path, infos, config)
+        else:
+            selection = _sensor_selection(mission_path, infos, config)
+            sources = list(selection.streams)
+        optional = [
+            t
+            for t in (topics.imu, topics.depth, topics.ground_truth, topics.altitude)
+            if mission.has_topic(t)
+        ]
+        wanted = [topics.odometry, *optional, *sources]
         counts = {t.name: t.count for t in infos}
         first_ns = min(t.first_ns for t in infos if t.first_ns is not None)
         start = first_ns + int(config.mission.start_offset_s * 1e9)
         stop = start + int(config.mission.duration_s * 1e9) if config.mission.duration_s else None
-        messages = mission.messages(wanted, start_ns=start, stop_ns=stop)
-        total = sum(counts[t] for t in wanted)
-        for item in tqdm(messages, total=total, unit="msg", desc="backend", disable=not progress):
-            message = item.message
-            if item.topic in observation_topics:
-                waiting.extend(decode_oracle(message))
-            else:
-                stamp_ns = stamp_to_ns(message.header.stamp)
-                if item.topic == topics.odometry and not started:
-                    started = True
-                    yield MissionInput("start", stamp_ns, pose_to_matrix(message.pose.pose))
-                yield from _navigation_inputs(item.topic, message, stamp_ns, topics, dead_reckoning)
-            if started and waiting:
-                for observation in waiting:
-                    yield MissionInput("observation", observation.stamp_ns, observation)
-                waiting = []
+        messages = tqdm(
+            mission.messages(wanted, start_ns=start, stop_ns=stop),
+            total=sum(counts[t] for t in wanted),
+            unit="msg",
+            desc="backend" if selection is None else "frontends + backend",
+            disable=not progress,
+        )
+        decoded = _decoded(messages, config, set(sources), sensors=selection is not None)
+        if selection is None:
+            yield from _in_time_order(decoded)
+            return
+        with FrontendRunner(
+            config, mission, selection, stats if stats is not None else FrontendStats()
+        ) as runner:
+            results = runner.ordered(decoded)
+            yield from _in_time_order(
+                item[1].observations if isinstance(item, tuple) else item for item in results
+            )
+
+
+def _decoded(
+    messages: Iterable[Any], config: InfraslamConfig, sources: set[str], sensors: bool
+) -> Iterator[MissionInput | SensorFrame | list[LandmarkObservation]]:
+    """Navigation messages as inputs; messages of the observation ``sources`` as frames for
+    their frontend carrying the latest AHRS roll and pitch and DVL altitude (``sensors``) or as
+    the oracle's observations."""
+    topics = config.mission.topics
+    dead_reckoning = _DeadReckoningStream(config.backend)
+    attitude: AttitudeMeasurement | None = None
+    altitude: tuple[int, float] | None = None  # (stamp_ns, m) of the last bottom-locked reading
+    started = False
+    for item in messages:
+        message = item.message
+        if item.topic in sources and not sensors:
+            yield decode_oracle(message)
+            continue
+        stamp_ns = stamp_to_ns(message.header.stamp)
+        if item.topic in sources:
+            roll, pitch = (attitude.roll_rad, attitude.pitch_rad) if attitude else (0.0, 0.0)
+            fresh = altitude is not None and stamp_ns - altitude[0] <= ALTITUDE_MAX_AGE_NS
+            navigation = NavigationContext(stamp_ns, roll, pitch, altitude[1] if fresh else None)
+            yield SensorFrame(item.topic, item.msgtype, stamp_ns, message, navigation)
+            continue
+        if item.topic == topics.altitude:
+            if math.isfinite(message.range) and message.min_range <= message.range:
+                altitude = (stamp_ns, float(message.range))
+            continue
+        if item.topic == topics.odometry and not started:
+            started = True
+            yield MissionInput("start", stamp_ns, pose_to_matrix(message.pose.pose))
+        for entry in _navigation_inputs(item.topic, message, stamp_ns, topics, dead_reckoning):
+            if isinstance(entry.value, AttitudeMeasurement):
+                attitude = entry.value
+            yield entry
+
+
+def _in_time_order(
+    items: Iterable[MissionInput | list[LandmarkObservation]],
+) -> Iterator[MissionInput]:
+    """Inputs as they come, observations as inputs once the start pose has been given (the
+    backend needs its anchor before any observation)."""
+    started = False
+    waiting: list[LandmarkObservation] = []
+    for item in items:
+        if isinstance(item, MissionInput):
+            started = started or item.kind == "start"
+            yield item
+        else:
+            waiting.extend(item)
+        if started and waiting:
+            for observation in waiting:
+                yield MissionInput("observation", observation.stamp_ns, observation)
+            waiting = []
 
 
 def _navigation_inputs(
@@ -241,6 +328,8 @@ class MissionState:
     backend: Backend | None = None
     result: BackendResult | None = None
     ground_truth: list[tuple[int, np.ndarray]] = field(default_factory=list)
+    frontends: FrontendStats | None = None  # with --frontends sensors
+    wall_s: float | None = None  # reading, frontends and backend, once complete
 
     def apply(self, item: MissionInput) -> None:
         """Feed one input to the backend (made at the ``start`` input)."""
@@ -286,7 +375,10 @@ def _write_outputs(
         "isam2_update_ms_median": float(np.median(update_ms)) if update_ms.size else None,
         "isam2_update_ms_p99": float(np.percentile(update_ms, 99)) if update_ms.size else None,
         "backend_s": backend.busy_s,
+        "wall_s": state.wall_s,
     }
+    if state.frontends is not None:
+        metrics["frontends"] = state.frontends.to_json()
     if result is not None:
         gap = (result.isam2_cost - result.batch_cost) / max(result.batch_cost, 1e-12)
         metrics["backend"] = {

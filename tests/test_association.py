@@ -97,3 +97,17 @@ def test_pcm_keeps_the_largest_consistent_set() -> None:
     offsets = np.array([[1.0, 0.0, 0.0], [1.02, 0.01, 0.0], [0.98, -0.02, 0.0], [-2.0, 1.0, 0.0]])
     chosen = consistent_subset(offsets, np.tile(cov, (4, 1, 1)), 0.99)
     assert chosen == [0, 1, 2]
+
+
+def test_pipe_determined_bounds_agree_with_the_eigenvalues() -> None:
+    """The diagonal / trace shortcuts decide exactly as the largest eigenvalue does."""
+    config = AssociationConfig()
+    associator = Associator(config)
+    rng = np.random.default_rng(4)
+    limit = config.run_seed_max_sigma_m**2
+    for scale in (0.05, 0.15, 0.25, 0.4, 1.0):
+        for _ in range(20):
+            a = rng.normal(0, scale, (8, 3, 3))
+            covariances = a @ a.transpose(0, 2, 1) / 3.0
+            expected = np.linalg.eigvalsh(covariances).max() <= limit
+            assert associator.determined(covariances) == expected

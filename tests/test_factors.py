@@ -154,3 +154,13 @@ def test_once_seen_point_landmark_is_solvable() -> None:
     for _ in range(3):  # relinearise: bearing-range is nonlinear and we start 10 cm off
         isam.update()
     np.testing.assert_allclose(isam.calculateEstimatePoint3(L(0)), [2.0, 0.0, -1.0], atol=1e-3)
+
+
+def test_closed_form_2x2_whitening_matches_the_cholesky_inverse() -> None:
+    rng = np.random.default_rng(11)
+    a = rng.normal(0, 1, (20, 2, 2))
+    covariances = a @ a.transpose(0, 2, 1) + 1e-3 * np.eye(2)
+    weights = factors.whitening(covariances)
+    np.testing.assert_allclose(weights, np.linalg.inv(np.linalg.cholesky(covariances)), atol=1e-9)
+    whitened = weights @ covariances @ weights.transpose(0, 2, 1)
+    np.testing.assert_allclose(whitened, np.tile(np.eye(2), (20, 1, 1)), atol=1e-9)

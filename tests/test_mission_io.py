@@ -172,3 +172,24 @@ def test_writer_crash_leaves_no_file(tmp_path):
         writer.add_topic("/x", "std_msgs/msg/String")
         raise RuntimeError("boom")
     assert list(tmp_path.iterdir()) == []
+
+
+def test_writer_compresses_chunks_with_zstd(tmp_path):
+    from mcap.reader import make_reader
+
+    path = tmp_path / "m.mcap"
+    mask = np.zeros((720, 960), np.uint8)  # a label mask: mostly empty, as the simulator's
+    mask[200:300, 100:700] = 3
+    with MissionWriter(path) as writer:
+        writer.add_topic("/sim/labels/camera", "sensor_msgs/msg/Image")
+        for k in range(3):
+            writer.write("/sim/labels/camera", k, array_to_image(mask, "mono8", k, "camera"))
+    with path.open("rb") as handle:
+        chunks = make_reader(handle).get_summary().chunk_indexes
+    assert chunks and {c.compression for c in chunks} == {"zstd"}
+    assert sum(c.compressed_size for c in chunks) < 0.05 * sum(c.uncompressed_size for c in chunks)
+    assert path.stat().st_size < 0.05 * 3 * mask.size
+    with Mission(path) as mission:
+        items = list(mission.messages(["/sim/labels/camera"]))
+    assert [i.log_time_ns for i in items] == [0, 1, 2]
+    assert np.array_equal(image_to_array(items[2].message), mask)

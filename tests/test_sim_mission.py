@@ -20,7 +20,7 @@ from sim.faults import (
     heading_bias_offsets,
     spurious_objects,
 )
-from sim.layout import stream
+from sim.layout import build_world, stream
 from sim.mission import simulate
 from slam.config import InfraslamConfig
 from slam.mission import Mission, stamp_to_ns
@@ -211,3 +211,34 @@ def test_dvl_dropout_and_heading_jump_change_only_the_dead_reckoning(run, tmp_pa
     for name in ("ground_truth/map.json", "ground_truth/trajectory.tum"):
         assert (run.out_dir / name).read_bytes() == (faulty.out_dir / name).read_bytes()
     assert faulty.dr_final_error_percent > run.dr_final_error_percent
+
+
+def _altitudes(mission_path) -> np.ndarray:
+    topics = InfraslamConfig().mission.topics
+    with Mission(mission_path) as mission:
+        return np.array([m.message.range for m in mission.messages([topics.altitude])])
+
+
+def test_dvl_altitude_is_the_height_over_the_seabed_relief(run):
+    cfg = _config().sim
+    truth = read_tum(run.out_dir / "ground_truth" / "trajectory.tum")
+    seabed = build_world(cfg.world, seed=7).seabed
+    p = truth.positions
+    expected = p[:, 2] - seabed.height(p[:, 0], p[:, 1])
+    measured = _altitudes(run.mission_path)
+    assert measured.shape == expected.shape
+    error = measured - expected
+    assert abs(error.mean()) < 0.01
+    assert error.std() == pytest.approx(cfg.navigation.altitude_noise_m, rel=0.3)
+    # The relief makes the altitude vary along a survey flown at a constant depth.
+    assert np.ptp(expected) > 0.05
+
+
+def test_dvl_altitude_is_infinite_without_bottom_lock(tmp_path):
+    cfg = _config(dvl_dropout=True)
+    cfg.sim.faults.dvl_dropout.windows_s = [(8.0, 4.0)]
+    faulty = simulate(cfg, tmp_path / "d", seed=7)
+    measured = _altitudes(faulty.mission_path)
+    lost = np.isinf(measured)
+    assert 30 <= lost.sum() <= 50  # 4 s at 10 Hz
+    assert np.all(np.isfinite(measured[:70]))

@@ -298,6 +298,51 @@ def test_every_message_survives_cdr_serialization(layout):
     assert seen == {topic for topic, _ in suite.connections()}
 
 
+def test_sonar_bin_energy_and_dominant_class_match_a_dense_sum():
+    """The sonar spreads only the (class, beam) rows that occur; the result must be the
+    dense per-class sum, and the dominant class its argmax (the first of equals)."""
+    from sim.sensors.sonar import _energy_by_class, _exponential
+
+    rng = np.random.default_rng(2)
+    n_beams, n_bins, n = 64, 80, 900
+    klass = rng.integers(0, 4, n)
+    # Class 0 everywhere (the seabed), the others on blocks of beams, one of them broken.
+    beam = np.where(klass == 0, rng.integers(0, n_beams, n), 8 * klass + rng.integers(0, 6, n))
+    beam[klass == 3] = rng.choice([2, 3, 40, 41], int(np.sum(klass == 3)))
+    first = rng.integers(0, n_bins, n)
+    last = np.minimum(first + rng.integers(1, 12, n), n_bins)
+    density = rng.random(n)
+    dense = np.zeros((4, n_beams, n_bins))
+    for k, b, f, la, d in zip(klass, beam, first, last, density, strict=True):
+        dense[k, b, f:la] += d
+    total, dominant = _energy_by_class(klass, beam, first, last, density, n_beams, n_bins)
+    np.testing.assert_allclose(total, dense.sum(axis=0), atol=1e-5)
+    lit = dense.max(axis=0) > 1e-4  # ties of exact zeros and float noise aside
+    assert np.mean(dominant[lit] == dense.argmax(axis=0)[lit]) > 0.999
+    draws = _exponential(rng, (400, 500))
+    assert draws.dtype == np.float32 and draws.min() > 0.0
+    assert abs(draws.mean() - 1.0) < 0.01 and abs(draws.var() - 1.0) < 0.03
+
+
+def test_sonar_pings_serialise_as_rosbags_does(layout):
+    """The sonar reuses its template's CDR bytes: they must be rosbags' own, restamped or not,
+    and a ping that is not from the template goes the long way."""
+    from sim.faults import restamped
+    from slam.mission import SonarFan, fan_to_sonar_image
+
+    cfg = _config("sonar")
+    sonar = SensorSuite(layout.map, layout.seabed, cfg, np.random.default_rng(5))._slots[0].sensor
+    store = typestore()
+    msgtype = "marine_acoustic_msgs/msg/ProjectedSonarImage"
+    pings = [sonar.render(_pose(1.0 + 0.5 * k, 0.0, -18.0), 10**9 + k).messages for k in range(2)]
+    pings = [m for messages in pings for _, t, m in messages if t == msgtype]
+    foreign = fan_to_sonar_image(
+        SonarFan(np.ones((4, 3)), np.arange(4.0), np.arange(3.0), 0.2), 7, "sonar"
+    )
+    for message in [*pings, restamped(pings[1], 1_234_567_890_123), foreign]:
+        assert sonar.serialize(msgtype, message) == bytes(store.serialize_cdr(message, msgtype))
+
+
 def test_a_frame_does_not_depend_on_the_frames_rendered_before_it(layout):
     """Each frame draws its noise and faults from its own stream, so neither the order of
     rendering nor the process that renders it can change a recording."""

@@ -39,8 +39,9 @@ def synthetic_fan(
     beams: int = 512,
 ) -> SonarFan:
     """A uint8 fan like the simulator's: exponential speckle everywhere, brighter returns
-    where a pipe of DIAMETER_M lies on the flat seabed (``line`` = point, unit direction in the
-    levelled plane)."""
+    where a pipe of DIAMETER_M lies on the flat seabed (``line`` = point, unit direction of its
+    axis in the levelled plane). The pipe echoes from its near surface: a return at range r
+    comes from the axis point at r + D/2 along the same ray."""
     rng = np.random.default_rng(seed)
     ranges = np.linspace(0.1, 10.0, bins)
     azimuths = np.linspace(FOV_RAD / 2, -FOV_RAD / 2, beams)
@@ -48,8 +49,9 @@ def synthetic_fan(
     if line is not None:
         seabed = FlatSeabed.from_rig(tilted_sonar(), altitude_m, 0.1, APERTURE_RAD)
         r, theta = np.meshgrid(ranges, azimuths, indexing="ij")
-        _, p_level, valid = seabed.project(r.ravel(), theta.ravel(), DIAMETER_M / 2)
-        phi, _, _ = seabed.elevation(r.ravel(), theta.ravel(), DIAMETER_M / 2)
+        axis_r = r.ravel() + DIAMETER_M / 2
+        _, p_level, valid = seabed.project(axis_r, theta.ravel(), DIAMETER_M / 2)
+        phi, _, _ = seabed.elevation(axis_r, theta.ravel(), DIAMETER_M / 2)
         offset = p_level[:, :2] - line[0]
         across = np.abs(offset[:, 0] * line[1][1] - offset[:, 1] * line[1][0])
         pipe = (valid & (np.abs(phi) <= APERTURE_RAD / 2) & (across < DIAMETER_M / 2)).reshape(
@@ -102,6 +104,19 @@ def test_vehicle_pitch_moves_the_seabed_point():
     phi_pitched = pitched.elevation(r, theta)[0][0]
     # Nose further down: the same seabed range lies higher in the beam.
     assert phi_pitched == pytest.approx(phi_level + 0.05, abs=1e-9)
+
+
+def test_pipe_axis_lies_half_a_diameter_beyond_its_echo():
+    seabed = FlatSeabed.from_rig(tilted_sonar(), 2.0, 0.1, APERTURE_RAD)
+    # An axis point on the plane half a diameter over the seabed, 4 m ahead, 1 m to port.
+    depth = seabed.altitude_m - DIAMETER_M / 2
+    p_level = np.array([4.0, 1.0, -depth])
+    p_sonar = seabed.to_sonar(p_level[None])[0]
+    echo_range = np.linalg.norm(p_sonar) - DIAMETER_M / 2
+    azimuth = np.arctan2(p_sonar[1], p_sonar[0])
+    _, found, valid = seabed.project_axis(np.array([echo_range]), np.array([azimuth]), DIAMETER_M)
+    assert valid[0]
+    np.testing.assert_allclose(found[0], p_level, atol=1e-9)
 
 
 def test_covariance_is_largest_along_the_elevation_arc():
@@ -172,6 +187,24 @@ def test_classical_sees_a_real_end():
 def test_no_detection_in_pipe_free_speckle(seed):
     fan = synthetic_fan(100 + seed, 1.6, None)
     assert frontend().detect(fan, 0, 255.0, 1.6).observations == []
+
+
+def test_clutter_filling_a_strip_is_not_a_pipe():
+    # Bright blobs (rocks, speckle on a slope) scattered evenly over a 1 m wide strip: as many
+    # bright returns as a pipe gives, along a line, but spread over the RANSAC corridor.
+    altitude = 1.6
+    fan = synthetic_fan(7, altitude, None)
+    seabed = FlatSeabed.from_rig(tilted_sonar(), altitude, 0.1, APERTURE_RAD)
+    r, theta = np.meshgrid(fan.ranges_m, fan.azimuths_rad, indexing="ij")
+    _, p_level, valid = seabed.project(r.ravel(), theta.ravel())
+    strip = valid & (np.abs(p_level[:, 1] - 0.3) < 0.5) & (np.abs(p_level[:, 0] - 5.0) < 2.0)
+    rng = np.random.default_rng(8)
+    centres = rng.choice(np.flatnonzero(strip), 60, replace=False)
+    intensity = fan.intensity.copy()
+    for row, col in zip(*np.unravel_index(centres, r.shape), strict=True):
+        intensity[row : row + 4, col : col + 8] = 200.0  # a blob wider than the despeckle filter
+    fan = SonarFan(intensity, fan.ranges_m, fan.azimuths_rad, APERTURE_RAD)
+    assert frontend().detect(fan, 0, 255.0, altitude).observations == []
 
 
 def test_projected_sonar_image_and_polar_image_inputs_agree():

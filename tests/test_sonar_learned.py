@@ -13,6 +13,7 @@ from frontends.sonar_learned import (
     beam_pattern,
     quadratic_trace,
     skeleton,
+    split_at_corner,
     wiener_deconvolve,
 )
 from slam.config import InfraslamConfig
@@ -56,6 +57,26 @@ def test_quadratic_trace_follows_a_curved_pipe():
     expected_y = 0.5 + 0.05 * (samples[:, 0] - 2.0) ** 2
     assert np.abs(samples[:, 1] - expected_y).max() < 0.02
     assert np.all(sigma > 0.0) and sigma.max() < 0.01
+
+
+def test_split_at_corner_cuts_an_elbow_and_keeps_a_bend():
+    rng = np.random.default_rng(4)
+    # An L: 3 m along x, then 2.5 m along y from the elbow (as a U-Net component through an
+    # elbow into the next run).
+    first = np.column_stack([rng.uniform(2.0, 5.0, 300), np.zeros(300)])
+    second = np.column_stack([np.full(250, 5.0), rng.uniform(0.0, 2.5, 250)])
+    points = np.concatenate([first, second]) + rng.normal(0.0, 0.02, (550, 2))
+    pieces = split_at_corner(points, 0.06, 1.0)
+    assert len(pieces) == 2
+    for piece in pieces:
+        # Each piece is (nearly) one leg: its points scatter about a line by the noise only.
+        centred = points[piece] - points[piece].mean(axis=0)
+        assert np.linalg.svd(centred, compute_uv=False)[1] / np.sqrt(piece.sum()) < 0.05
+    assert sum(int(p.sum()) for p in pieces) >= 500
+    # A gentle bend that one quadratic follows stays whole.
+    t = rng.uniform(0.0, 4.0, 400)
+    bend = np.column_stack([2.0 + t, 0.05 * t**2]) + rng.normal(0.0, 0.02, (400, 2))
+    assert len(split_at_corner(bend, 0.06, 1.0)) == 1
 
 
 @pytest.fixture(scope="module")

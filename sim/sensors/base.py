@@ -11,7 +11,7 @@ import numpy as np
 
 from sim.sensors.vectors import rotate
 from sim.sensors.world import SimWorld
-from slam.mission import array_to_pointcloud2
+from slam.mission import array_to_pointcloud2, typestore
 
 Message = tuple[str, str, Any]  # (topic, msgtype, message object)
 
@@ -56,6 +56,10 @@ class SimSensor(ABC):
     @abstractmethod
     def write_preview(self, preview: Any, path: Path) -> None:
         """Write a PNG of a frame's ``preview`` payload to ``path``."""
+
+    def serialize(self, msgtype: str, message: Any) -> bytes:
+        """The CDR bytes (``slam.mission.typestore(2)``) of one of this sensor's messages."""
+        return bytes(typestore(2).serialize_cdr(message, msgtype))
 
 
 def frame_seed(seed: np.random.SeedSequence, *keys: int) -> np.random.SeedSequence:

@@ -162,7 +162,9 @@ class CameraSensor(SimSensor):
         image = linear.reshape(cfg.height_px, cfg.width_px, 3)
         if cfg.blur_px > 0.0:
             image = cv2.GaussianBlur(image, (0, 0), cfg.blur_px)
-        image += self.rng.normal(0.0, cfg.pixel_noise, image.shape).astype(np.float32)
+        noise = self.rng.standard_normal(image.shape, dtype=np.float32)
+        noise *= np.float32(cfg.pixel_noise)
+        image += noise
         rgb8 = to_srgb8(image)
         mask = mask.reshape(cfg.height_px, cfg.width_px)
         holes_json = self._hole_boxes(world_T_sensor)

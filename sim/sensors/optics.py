@@ -26,21 +26,39 @@ def lit_radiance(
     """Linear RGB radiance (N, 3) at the camera of surface points ``p_sensor`` (N, 3, optical
     frame, camera at the origin looking along +z) with unit ``normals_sensor`` facing the
     camera, lit by a lamp at ``lamp_sensor`` (3,) pointing along +z."""
-    c = np.asarray(water.attenuation_rgb_per_m)
-    to_lamp = lamp_sensor - p_sensor
-    lamp_dist = np.linalg.norm(to_lamp, axis=1)
-    cam_dist = np.linalg.norm(p_sensor, axis=1)
-    cos_in = np.clip(np.einsum("ij,ij->i", normals_sensor, to_lamp) / lamp_dist, 0.0, 1.0)
-    cone = np.clip(-to_lamp[:, 2] / lamp_dist, 0.0, 1.0) ** LAMP_CONE_EXPONENT
+    # Computed as (3, N) columns: numpy runs (N, 3) arrays broadcast against (N, 1) or (3,)
+    # three elements at a time, several times slower.
+    p = np.asarray(p_sensor).T
+    to_lamp = np.asarray(lamp_sensor, float)[:, None] - p
+    lamp_dist = np.sqrt(np.einsum("ij,ij->j", to_lamp, to_lamp))
+    cam_dist = np.sqrt(np.einsum("ij,ij->j", p, p))
+    cos_in = np.clip(
+        np.einsum("ij,ij->j", np.asarray(normals_sensor).T, to_lamp) / lamp_dist, 0.0, 1.0
+    )
+    cone = np.clip(-to_lamp[2] / lamp_dist, 0.0, 1.0) ** LAMP_CONE_EXPONENT
     irradiance = cone * cos_in * (LAMP_REFERENCE_M / lamp_dist) ** 2
-    transmitted = np.exp(-np.outer(lamp_dist + cam_dist, c))
-    return albedo * irradiance[:, None] * transmitted + veil(cam_dist, water)
+    radiance = np.exp(-_attenuation(water) * (lamp_dist + cam_dist))  # transmitted
+    radiance *= irradiance
+    radiance *= np.asarray(albedo).T
+    radiance += _veil(cam_dist, water)
+    return np.ascontiguousarray(radiance.T)
+
+
+def _attenuation(water: WaterOpticsConfig) -> np.ndarray:
+    """Beam attenuation (3, 1) of red, green, blue, 1/m."""
+    return np.asarray(water.attenuation_rgb_per_m)[:, None]
+
+
+def _veil(distance_m: np.ndarray, water: WaterOpticsConfig) -> np.ndarray:
+    """:func:`veil` as (3, N)."""
+    veiled = -np.expm1(-_attenuation(water) * distance_m)  # 1 - exp(-c d)
+    veiled *= np.asarray(water.backscatter_rgb)[:, None]
+    return veiled
 
 
 def veil(distance_m: np.ndarray, water: WaterOpticsConfig) -> np.ndarray:
     """Backscattered light (N, 3) over a water path of ``distance_m`` (inf: open water)."""
-    c = np.asarray(water.attenuation_rgb_per_m)
-    return np.asarray(water.backscatter_rgb) * (1.0 - np.exp(-np.outer(distance_m, c)))
+    return np.ascontiguousarray(_veil(np.asarray(distance_m, float), water).T)
 
 
 def white_balanced(linear: np.ndarray, water: WaterOpticsConfig, exposure: float) -> np.ndarray:

@@ -96,13 +96,17 @@ class LabelledScene:
         instance = np.where(hit, self._instance_table[index], 0).astype(np.uint32)
         normals = result["primitive_normals"].numpy()
         # Triangle winding is arbitrary: face every normal towards the sensor.
-        away = np.einsum("ij,ij->i", normals, directions) > 0.0
-        normals = normals * np.where(away, -1.0, 1.0)[:, None].astype(np.float32)
+        facing = np.where(np.einsum("ij,ij->i", normals, directions) > 0.0, -1.0, 1.0)
+        facing[~hit] = np.nan
+        t = t.astype(np.float64)
+        # Coordinate by coordinate (see ``occluded``), into (N, 3) arrays.
+        points = np.empty((n, 3))
         with np.errstate(invalid="ignore"):
-            points = origins + t[:, None] * directions
+            np.multiply(directions.T, t, out=points.T)
+        points.T[...] += origins.T
         points[~hit] = np.nan
-        normals[~hit] = np.nan
-        return RayHits(t.astype(np.float64), points.astype(np.float64), normals, label, instance)
+        np.multiply(normals.T, facing.astype(np.float32), out=normals.T)
+        return RayHits(t, points, normals, label, instance)
 
     def occluded(self, points: np.ndarray, targets: np.ndarray, margin: float = 1e-3) -> np.ndarray:
         """Mask of ``points`` (N, 3) whose straight line to ``targets`` ((N, 3) or (3,)) is
@@ -110,16 +114,18 @@ class LabelledScene:
         if self.empty or len(points) == 0:
             return np.zeros(len(points), bool)
         # float32 throughout: it is what Embree takes, and halves the work on large batches.
-        rays = np.empty((len(points), 6), np.float32)
-        start, span = rays[:, :3], rays[:, 3:]
-        start[:] = points
-        np.subtract(np.asarray(targets, np.float32), start, out=span)
-        length = np.sqrt(np.einsum("ij,ij->i", span, span))
+        # Coordinate by coordinate: numpy runs (N, 3) arrays broadcast against (N, 1) or (3,)
+        # three elements at a time, several times slower than whole columns.
+        start = np.asarray(points, np.float32).T  # (3, N) views of the (N, 3) input
+        targets = np.broadcast_to(np.asarray(targets, np.float32), (len(points), 3)).T
+        span = targets - start
+        length = np.sqrt(span[0] * span[0] + span[1] * span[1] + span[2] * span[2])
         # Skip ``margin`` at both ends; the unnormalised direction spanning the rest makes
         # t = 1 the far end for every ray (open3d takes one scalar tfar).
-        step = (np.float32(margin) / np.maximum(length, np.float32(1e-9)))[:, None] * span
-        start += step
-        span -= 2.0 * step
+        step = span * (np.float32(margin) / np.maximum(length, np.float32(1e-9)))
+        rays = np.empty((len(points), 6), np.float32)
+        np.add(start, step, out=rays[:, :3].T)
+        np.subtract(span, 2.0 * step, out=rays[:, 3:].T)
         result = self._scene.test_occlusions(
             o3d.core.Tensor(rays), tnear=0.0, tfar=1.0, nthreads=self._threads
         )

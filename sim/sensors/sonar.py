@@ -20,12 +20,13 @@ holding the class that dominates each bin where it stands out of the noise.
 from __future__ import annotations
 
 import dataclasses
+import struct
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import cv2
 import numpy as np
-from scipy.ndimage import convolve1d
 
 from sim.sensors.appearance import FALLOFF, REFLECTIVITY
 from sim.sensors.base import IMAGE, Rendered, SimSensor
@@ -95,13 +96,16 @@ class SonarSensor(SimSensor):
         )
         self.kernel = _beam_kernel(fan, cfg)
         # Gaussian range blur of the pulse (about one bin).
-        self.range_kernel = np.array([0.25, 0.5, 0.25])
-        self._noise_level = (cfg.noise_floor * (1.0 + cfg.noise_growth_per_m * self.ranges)).astype(
-            np.float32
-        )
-        tvg = 10.0 ** (cfg.tvg_residual_db_per_m * self.ranges / 10.0)
-        self._display_gain = (tvg / cfg.noise_floor).astype(np.float32)
+        self.range_kernel = np.array([0.25, 0.5, 0.25], np.float32)
+        noise_level = cfg.noise_floor * (1.0 + cfg.noise_growth_per_m * self.ranges)
+        self._noise_level = noise_level.astype(np.float32)
+        # Log display of the TVG-sloped power relative to the noise floor; the display gain of
+        # each range bin is folded into the echo's and the noise's (fewer passes per ping).
+        display_gain = 10.0 ** (cfg.tvg_residual_db_per_m * self.ranges / 10.0) / cfg.noise_floor
+        self._echo_display_gain = (cfg.gain * display_gain).astype(np.float32)
+        self._noise_display_level = (noise_level * display_gain).astype(np.float32)
         self._template: Any = None  # the ProjectedSonarImage of the first ping
+        self._template_cdr: bytes | None = None  # its CDR with empty image data
 
     def connections(self) -> list[tuple[str, str]]:
         """The sonar image and its label mask."""
@@ -150,14 +154,11 @@ class SonarSensor(SimSensor):
         # Energy per bin: each footprint spreads its strength evenly over its bins.
         density = strength / np.maximum(last - first, 1)
         classes, class_index = np.unique(label, return_inverse=True)
-        # One pass for every class at once: class k's beams are rows k * n_beams + beam.
-        per_class = _spread(
-            class_index * n_beams + beam, first, last, density, len(classes) * n_beams, n_bins
-        ).reshape(len(classes), n_beams, n_bins)
-        total, dominant = _sum_and_argmax(per_class)
-        echo = convolve1d(
-            convolve1d(total, self.kernel, axis=0, mode="constant"), self.range_kernel, axis=1
-        )
+        total, dominant = _energy_by_class(class_index, beam, first, last, density, n_beams, n_bins)
+        # Both kernels are symmetric, so OpenCV's correlation is the convolution; zero beyond
+        # the fan's edge beams, mirrored at the first and last range bins.
+        echo = cv2.filter2D(total, -1, self.kernel[:, None], borderType=cv2.BORDER_CONSTANT)
+        echo = cv2.filter2D(echo, -1, self.range_kernel[None, :], borderType=cv2.BORDER_REFLECT)
         intensity = self._acoustics(self._to_full_beams(echo))
         labels = self._labels(total, classes, dominant)
         messages = [
@@ -194,33 +195,65 @@ class SonarSensor(SimSensor):
         )
 
     def _to_full_beams(self, per_cast_beam: np.ndarray) -> np.ndarray:
-        """(cast beams, bins) -> (beams, bins) by linear interpolation across beams."""
-        if self.cfg.beam_stride == 1:
+        """(cast beams, bins) -> (beams, bins) by linear interpolation across beams (the last
+        cast beam held beyond itself)."""
+        stride = self.cfg.beam_stride
+        if stride == 1:
             return per_cast_beam
-        index = np.arange(len(self.azimuths)) / self.cfg.beam_stride
-        low = np.clip(np.floor(index).astype(int), 0, len(self.cast_azimuths) - 1)
-        high = np.clip(low + 1, 0, len(self.cast_azimuths) - 1)
-        frac = (index - low)[:, None].astype(np.float32)
-        return per_cast_beam[low] * (1.0 - frac) + per_cast_beam[high] * frac
+        full = np.empty((len(self.azimuths), per_cast_beam.shape[1]), per_cast_beam.dtype)
+        # Beam stride * k + phase lies phase / stride of the way from cast beam k to k + 1.
+        following = np.concatenate([per_cast_beam[1:], per_cast_beam[-1:]])
+        for phase in range(stride):
+            rows = full[phase::stride]
+            k = len(rows)
+            weight = np.float32(phase / stride)
+            np.multiply(per_cast_beam[:k], np.float32(1.0) - weight, out=rows)
+            rows += weight * following[:k]
+        return full
+
+    def serialize(self, msgtype: str, message: Any) -> bytes:
+        """As :meth:`SimSensor.serialize`; a ping made by ``_message`` (and restamped or not)
+        reuses the template's bytes: the 1.5k beam-direction floats, which rosbags packs one
+        by one, cost more than all the rest of a ping. Between such pings only the header
+        stamp (bytes 4-12, after the CDR encapsulation header) and the image data (the last
+        field: its length and bytes end the message) differ."""
+        template = self._template
+        if msgtype != SONAR_IMAGE or template is None or not _from_template(message, template):
+            return super().serialize(msgtype, message)
+        if self._template_cdr is None:
+            empty = dataclasses.replace(template.image, data=np.zeros(0, np.uint8))
+            self._template_cdr = super().serialize(
+                msgtype, dataclasses.replace(template, image=empty)
+            )
+        cdr = self._template_cdr
+        data = np.ascontiguousarray(message.image.data, np.uint8)
+        stamp = message.header.stamp
+        return b"".join(
+            (
+                cdr[:4],
+                _STAMP.pack(stamp.sec, stamp.nanosec),
+                cdr[12:-4],
+                _LENGTH.pack(data.size),
+                data.tobytes(),
+            )
+        )
 
     def _acoustics(self, echo: np.ndarray) -> np.ndarray:
         """Speckle, noise, TVG residual and log compression: (beams, bins) linear float32 ->
-        uint8 (in place on one buffer: the ping image is the sonar's largest array)."""
-        cfg = self.cfg
-        looks = cfg.speckle_looks
+        uint8 (in place on ``echo`` and one more buffer: the ping image is the sonar's
+        largest array)."""
+        looks = self.cfg.speckle_looks
         if looks == 1.0:  # Rayleigh amplitude: exponential intensity (cheaper than gamma(1))
             power = _exponential(self.rng, echo.shape)
+            echo *= self._echo_display_gain
         else:
             power = self.rng.standard_gamma(looks, echo.shape, dtype=np.float32)
-            power *= np.float32(1.0 / looks)
+            echo *= self._echo_display_gain * np.float32(1.0 / looks)
         power *= echo
-        power *= np.float32(cfg.gain)
-        noise = _exponential(self.rng, echo.shape)
-        noise *= self._noise_level
+        noise = _exponential(self.rng, echo.shape, out=echo)
+        noise *= self._noise_display_level
         power += noise
-        # Log display of the TVG-sloped power relative to the noise floor: 0 at zero power,
-        # the noise floor at about a tenth, saturating DISPLAY_RANGE_DB above it.
-        power *= self._display_gain
+        # 0 at zero power, the noise floor at about a tenth, saturating DISPLAY_RANGE_DB above.
         np.log1p(power, out=power)
         power *= np.float32(255.0 / np.log1p(10.0 ** (DISPLAY_RANGE_DB / 10.0)))
         np.clip(power, 0.0, 255.0, out=power)
@@ -248,6 +281,60 @@ class SonarSensor(SimSensor):
         )
 
 
+_STAMP = struct.Struct("<iI")  # builtin_interfaces/Time in little-endian CDR
+_LENGTH = struct.Struct("<I")  # a sequence's length
+
+
+def _from_template(message: Any, template: Any) -> bool:
+    """Whether ``message`` is ``template`` with another header stamp and image data."""
+    image, reference = message.image, template.image
+    return (
+        message.ping_info is template.ping_info
+        and message.beam_directions is template.beam_directions
+        and message.ranges is template.ranges
+        and message.header.frame_id == template.header.frame_id
+        and (image.is_bigendian, image.dtype, image.beam_count)
+        == (reference.is_bigendian, reference.dtype, reference.beam_count)
+    )
+
+
+def _energy_by_class(
+    klass: np.ndarray,
+    beam: np.ndarray,
+    first: np.ndarray,
+    last: np.ndarray,
+    density: np.ndarray,
+    n_beams: int,
+    n_bins: int,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Echo energy per (beam, bin) of footprints ``klass``, ``beam``, bins ``[first, last)``,
+    ``density`` per bin: the sum over classes (n_beams, n_bins) float32, and the class whose
+    energy dominates each bin (the first of equals; the running sums leave float32 residues
+    where footprints end, so empty bins may name any class: label by energy). Only the
+    (class, beam) rows that occur are spread: a pipe crosses a few dozen beams, most often
+    side by side, the seabed nearly all of them."""
+    total = np.zeros((n_beams, n_bins), np.float32)
+    best = np.zeros((n_beams, n_bins), np.float32)
+    dominant = np.zeros((n_beams, n_bins), np.intp)
+    if len(klass) == 0:
+        return total, dominant
+    pairs, row = np.unique(klass * n_beams + beam, return_inverse=True)
+    layers = _spread(row, first, last, density, len(pairs), n_bins)
+    pair_class, pair_beam = np.divmod(pairs, n_beams)
+    bounds = np.searchsorted(pair_class, np.arange(pair_class[-1] + 2))
+    for k in range(pair_class[-1] + 1):
+        layer = layers[bounds[k] : bounds[k + 1]]
+        beams = pair_beam[bounds[k] : bounds[k + 1]]
+        if len(beams) == 0:
+            continue
+        # Adjacent beams as a slice: views instead of copies.
+        rows = slice(beams[0], beams[-1] + 1) if beams[-1] - beams[0] + 1 == len(beams) else beams
+        total[rows] += layer
+        dominant[rows] = np.where(layer > best[rows], k, dominant[rows])
+        best[rows] = np.maximum(best[rows], layer)
+    return total, dominant
+
+
 def _spread(
     beam: np.ndarray,
     first: np.ndarray,
@@ -269,30 +356,22 @@ def _spread(
     return np.maximum(summed, 0.0, out=summed)  # float32 rounding may leave -1e-9
 
 
-def _exponential(rng: np.random.Generator, shape: tuple[int, ...]) -> np.ndarray:
-    """Unit exponential float32 draws by inversion, ``-log(1 - U)``: half the time of
-    numpy's float32 ziggurat on a ping-sized image."""
-    draws = rng.random(shape, dtype=np.float32)
-    np.negative(draws, out=draws)
-    np.log1p(draws, out=draws)
-    return np.negative(draws, out=draws)
-
-
-def _sum_and_argmax(per_class: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Sum and argmax over the first axis of (classes, ...), one class at a time: a few
-    classes over a large image, where ``argmax(axis=0)`` strides slowly."""
-    if len(per_class) == 0:
-        return np.zeros(per_class.shape[1:], per_class.dtype), np.zeros(per_class.shape[1:], int)
-    total = per_class[0].copy()
-    best = per_class[0].copy()
-    dominant = np.zeros(per_class.shape[1:], np.intp)
-    for k in range(1, len(per_class)):
-        layer = per_class[k]
-        total += layer
-        stronger = layer > best
-        dominant[stronger] = k
-        np.maximum(best, layer, out=best)
-    return total, dominant
+def _exponential(
+    rng: np.random.Generator, shape: tuple[int, ...], out: np.ndarray | None = None
+) -> np.ndarray:
+    """Unit exponential float32 draws (into ``out``, float32 of ``shape``, when given) by
+    inversion, ``-log(U)``, U uniform on (0, 1] in steps of 2^-24. The uniforms are numpy's
+    own float32 ones, the top 24 bits of 32-bit words, but taken from the bit generator's raw
+    64-bit output two words at a time: a third of ``rng.random``'s time on a ping-sized
+    image, which makes the draws half as costly as numpy's float32 ziggurat."""
+    size = int(np.prod(shape))
+    words = rng.bit_generator.random_raw((size + 1) // 2).view(np.uint32)[:size]
+    words >>= 8
+    draws = np.empty(shape, np.float32) if out is None else out
+    np.add(words.reshape(shape), 1, out=draws, casting="unsafe")  # 1 .. 2^24: exact in float32
+    np.log(draws, out=draws)
+    # -log(k 2^-24) = 24 log 2 - log k
+    return np.subtract(np.float32(24.0 * np.log(2.0)), draws, out=draws)
 
 
 def _beam_kernel(fan: FanGeometry, cfg: SonarConfig) -> np.ndarray:

@@ -100,8 +100,7 @@ class StereoSensor(SimSensor):
         fraction = np.clip(cfg.low_texture_failure * weak + fade, 0.0, 1.0)
         matched = pattern(points, cfg.failure_blob_m) < self._failure_threshold(fraction)
         idx = idx[matched]
-        # Matched only if the right camera sees the point and the lamp lights it: both
-        # occlusion tests in one batch.
+        # Matched only if the right camera sees the point and the lamp lights it.
         right_world = origin + rotation[:, 0] * cfg.baseline_m
         lamp_world = transform_points(world_T_sensor, np.asarray(cfg.light_position_m)[None])[0]
         scene = self.world.scene

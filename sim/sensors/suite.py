@@ -39,7 +39,6 @@ from sim.sensors.sonar import SonarSensor
 from sim.sensors.stereo import StereoSensor
 from sim.sensors.world import build_world
 from slam.config import InfraslamConfig
-from slam.mission import typestore
 
 FAULTS_KEY = 1  # frame k's faults are drawn from its sensor's stream at key (k, FAULTS_KEY)
 
@@ -66,6 +65,14 @@ class FrameTask(NamedTuple):
     slot: int
     index: int
     world_T_body: np.ndarray
+
+
+class PreviewJob(NamedTuple):
+    """The preview PNG of sensor ``slot``: its best frame's ``payload``, drawn to ``path``."""
+
+    slot: int
+    payload: Any
+    path: Path
 
 
 @dataclass
@@ -242,8 +249,8 @@ class SensorSuite:
         messages = rendered.messages
         if stamp != task.stamp_ns:
             messages = [(topic, msgtype, restamped(m, stamp)) for topic, msgtype, m in messages]
-        serialize = typestore(2).serialize_cdr
-        records = [(topic, bytes(serialize(m, msgtype))) for topic, msgtype, m in messages]
+        serialize = slot.sensor.serialize
+        records = [(topic, serialize(msgtype, m)) for topic, msgtype, m in messages]
         preview = None
         if rendered.interest > slot.offered:  # see ``absorb``
             slot.offered = rendered.interest
@@ -267,26 +274,38 @@ class SensorSuite:
         interesting frames always arrives with its preview, whatever the schedule."""
         slot = self._slots[frame.task.slot]
         self._account(slot, frame.rendered, frame.seconds, frame.cpu_seconds)
-        pid, cpu = frame.process
-        if pid != os.getpid():
-            self.worker_cpu[pid] = max(self.worker_cpu.get(pid, 0.0), cpu)
+        self.account_process(frame.process)
         if frame.preview is not None:
             self._keep_preview(slot, frame.preview, frame.interest)
         return frame
+
+    def account_process(self, process: tuple[int, float]) -> None:
+        """Note the CPU seconds so far of the process ``(pid, seconds)`` that did work for
+        this suite (``worker_cpu``; this process is not counted)."""
+        pid, cpu = process
+        if pid != os.getpid():
+            self.worker_cpu[pid] = max(self.worker_cpu.get(pid, 0.0), cpu)
 
     def stats(self) -> dict[str, SensorStats]:
         """Per-sensor rendering statistics (keyed by frame id)."""
         return {slot.sensor.frame_id: slot.stats for slot in self._slots}
 
-    def previews(self, out_dir: Path) -> list[Path]:
-        """Write ``preview_<sensor>.png`` of the most telling frame of each sensor that
-        rendered; returns the paths written."""
+    def preview_jobs(self, out_dir: Path) -> list[PreviewJob]:
+        """The ``preview_<sensor>.png`` in ``out_dir`` of the most telling frame of each
+        sensor that rendered."""
         out_dir = Path(out_dir)
-        written = []
-        for slot in self._slots:
-            if slot.best is None:
-                continue
-            path = out_dir / f"preview_{slot.sensor.frame_id}.png"
-            slot.sensor.write_preview(slot.best.preview, path)
-            written.append(path)
-        return written
+        return [
+            PreviewJob(index, slot.best.preview, out_dir / f"preview_{slot.sensor.frame_id}.png")
+            for index, slot in enumerate(self._slots)
+            if slot.best is not None
+        ]
+
+    def write_preview(self, job: PreviewJob) -> Path:
+        """Write one preview PNG (this suite or a copy of it in another process); returns its
+        path."""
+        self._slots[job.slot].sensor.write_preview(job.payload, job.path)
+        return job.path
+
+    def previews(self, out_dir: Path) -> list[Path]:
+        """Write every preview of :meth:`preview_jobs`; returns the paths written."""
+        return [self.write_preview(job) for job in self.preview_jobs(out_dir)]

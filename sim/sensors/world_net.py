@@ -141,16 +141,17 @@ def twine_coverage(
     footprint centre covers ``overlap([x - f/2, x + f/2], [-w/2, w/2]) / f`` of a footprint of
     size ``f``.
     """
-    width, height = panel.size_m
+    width, height = map(float, panel.size_m)
     centre, u, v, n = panel_frame(panel)
     removed_h, removed_v, hole_of_cell = tables
     nv, nu = hole_of_cell.shape
     step_u, step_v = width / nu, height / nv
-    # Everything per ray in panel coordinates, float32 1-D arrays (the camera has 300k rays).
+    # Everything per ray in panel coordinates, float32 1-D arrays (the camera has 300k rays);
+    # the scalars as Python floats, as numpy ones would promote the arrays to float64.
     d_u, d_v, d_n = rotate(
         np.asarray(directions, np.float32), np.stack([u, v, n]).astype(np.float32)
     ).T
-    o_u, o_v, o_n = (np.asarray(origin, float) - centre) @ np.stack([u, v, n], 1)
+    o_u, o_v, o_n = ((np.asarray(origin, float) - centre) @ np.stack([u, v, n], 1)).tolist()
     facing = np.abs(d_n) > 1e-6
     inv_n = np.where(facing, 1.0 / np.where(facing, d_n, 1.0), 0.0).astype(np.float32)
     t = -o_n * inv_n
