@@ -190,14 +190,12 @@ def load_model(path: str):
     """The trained U-Net at ``path`` (eval mode, channels-last, for one CPU thread)."""
     import torch
 
+    from frontends.models import read_checkpoint
     from frontends.models.sonar_unet import SonarUNet
 
-    if not Path(path).is_file():
-        raise FileNotFoundError(
-            f"sonar U-Net weights {path} not found: train them with "
-            "`python -m frontends.train sonar` or set frontends.sonar.detector: classical"
-        )
-    checkpoint = torch.load(path, map_location="cpu", weights_only=True)
+    checkpoint = read_checkpoint(
+        path, "sonar U-Net", "sonar", "frontends.sonar.detector: classical"
+    )
     model = SonarUNet(tuple(checkpoint["channels"]))
     model.load_state_dict(checkpoint["state_dict"])
     return model.eval().to(memory_format=torch.channels_last)

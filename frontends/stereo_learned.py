@@ -58,16 +58,12 @@ def neighbour_graphs(xyz: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
 @lru_cache(maxsize=4)
 def load_model(path: str):
     """The trained network at ``path`` (eval mode)."""
-    import torch
-
+    from frontends.models import read_checkpoint
     from frontends.models.stereo_edgeconv import StereoEdgeConvNet
 
-    if not Path(path).is_file():
-        raise FileNotFoundError(
-            f"stereo EdgeConv weights {path} not found: train them with "
-            "`python -m frontends.train stereo` or set frontends.stereo.segmentation: geometric"
-        )
-    checkpoint = torch.load(path, map_location="cpu", weights_only=True)
+    checkpoint = read_checkpoint(
+        path, "stereo EdgeConv", "stereo", "frontends.stereo.segmentation: geometric"
+    )
     model = StereoEdgeConvNet(FEATURES, int(checkpoint["width"]))
     model.load_state_dict(checkpoint["state_dict"])
     return model.eval()
