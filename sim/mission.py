@@ -151,12 +151,14 @@ class _OracleStream:
         for stamp, pose in zip(stamps.tolist(), world_T_sensor, strict=True):
             clutter = clutter_count(self.config.sim.faults.clutter, self.clutter_rng)
             header_stamp = self.frames.stamp(stamp)
-            started, cpu_started = time.perf_counter(), time.process_time()
+            # The oracle runs in this thread: its CPU time is the thread's (process_time sums
+            # every thread of the process, which costs ~0.2 ms a call with the worker pool's).
+            started, cpu_started = time.perf_counter(), time.thread_time()
             items = self.oracle.observe(sensor, pose, header_stamp, clutter)
             timing = self.timing.setdefault(sensor, [0, 0.0, 0.0])
             timing[0] += 1
             timing[1] += time.perf_counter() - started
-            timing[2] += time.process_time() - cpu_started
+            timing[2] += time.thread_time() - cpu_started
             for item in items:
                 self.counts[_observation_class(item)] += 1
             message = encode(
