@@ -72,8 +72,14 @@ class SonarMessageFrontend:
     def process_message(
         self, message: Any, msgtype: str, navigation: NavigationContext
     ) -> list[LandmarkObservation]:
-        """Pipe observations of one fan, in the rig's ``sonar`` frame."""
+        """Pipe observations of one fan, in the rig's ``sonar`` frame; none when the DVL says
+        the sonar is at or below the seabed (in a pipe, on the bottom): no flat seabed to
+        project onto, which is the vehicle's situation, not a broken frame."""
         fan, full_scale = fan_from_message(message, self.frontend.cfg, msgtype)
+        if not self.frontend.above_seabed(
+            navigation.altitude_m, navigation.roll_rad, navigation.pitch_rad
+        ):
+            return []
         detection = self.frontend.detect(
             fan,
             stamp_to_ns(message.header.stamp),

@@ -25,7 +25,7 @@ import numpy as np
 from frontends.config import SonarConfig
 from frontends.observations import PipeEnd, PipeObservation
 from frontends.sonar_classical import detect_lines, min_support, seabed_band
-from frontends.sonar_geometry import FlatSeabed, regression_sigma
+from frontends.sonar_geometry import FlatSeabed, regression_sigma, sonar_height_m
 from slam.mission import Mission, SonarFan, image_to_array, sonar_image_to_fan, stamp_to_ns
 
 # Full scale of the ProjectedSonarImage integer dtypes (SonarImageData.DTYPE_*); floats are 0..1.
@@ -103,6 +103,12 @@ class SonarFrontend:
             from frontends.sonar_learned import LearnedSonarDetector
 
             self._learned = LearnedSonarDetector(cfg)
+
+    def above_seabed(self, altitude_m: float | None, roll_rad: float, pitch_rad: float) -> bool:
+        """Whether the flat-seabed geometry applies: the sonar is above the seabed for a DVL
+        altitude of ``base_link`` (None: config). Not so inside a pipe or on the bottom."""
+        altitude = self.cfg.altitude_m if altitude_m is None else altitude_m
+        return sonar_height_m(self.base_T_sonar, altitude, roll_rad, pitch_rad) > 0.0
 
     def seabed(
         self, fan: SonarFan, altitude_m: float | None, roll_rad: float, pitch_rad: float

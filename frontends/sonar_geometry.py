@@ -36,6 +36,14 @@ def level_R_base_from(roll_rad: float, pitch_rad: float) -> np.ndarray:
     return Rotation.from_euler("xyz", [roll_rad, pitch_rad, 0.0]).as_matrix()
 
 
+def sonar_height_m(
+    base_T_sonar: np.ndarray, base_altitude_m: float, roll_rad: float, pitch_rad: float
+) -> float:
+    """Height of the sonar's origin over a flat seabed ``base_altitude_m`` under ``base_link``."""
+    level_R_base = level_R_base_from(roll_rad, pitch_rad)
+    return base_altitude_m + float((level_R_base @ base_T_sonar[:3, 3])[2])
+
+
 @dataclass(frozen=True)
 class FlatSeabed:
     """The sonar's pose over a flat seabed: ``level_R_sonar`` and the sonar altitude (m)."""
@@ -57,7 +65,7 @@ class FlatSeabed:
     ) -> FlatSeabed:
         """From the extrinsics, the DVL altitude of ``base_link`` and the vehicle's roll/pitch."""
         level_R_base = level_R_base_from(roll_rad, pitch_rad)
-        sonar_height = base_altitude_m + float((level_R_base @ base_T_sonar[:3, 3])[2])
+        sonar_height = sonar_height_m(base_T_sonar, base_altitude_m, roll_rad, pitch_rad)
         if sonar_height <= 0.0:
             raise ValueError(
                 f"sonar altitude {sonar_height:.3f} m: the sonar would be below the seabed "

@@ -177,3 +177,22 @@ def test_sonar_frames_carry_the_latest_dvl_altitude(mission: Path) -> None:
     for frame in frames[1:]:  # the first ping may precede the first DVL reading
         latest = max(stamp for stamp in altitudes if stamp <= frame.stamp_ns)
         assert frame.navigation.altitude_m == pytest.approx(altitudes[latest])
+
+
+def test_a_sonar_frame_at_the_seabed_gives_no_observations_not_an_error(mission: Path) -> None:
+    from frontends.base import NavigationContext
+    from frontends.runner import SonarMessageFrontend
+    from frontends.sonar import fan_from_message
+
+    config = _config(0)
+    frontend = SonarMessageFrontend(config.frontends.sonar, config.rig.base_T("sonar"))
+    with Mission(mission) as recording:
+        item = next(iter(recording.messages([config.mission.topics.sonar_image])))
+    stamp = stamp_to_ns(item.message.header.stamp)
+    in_pipe = NavigationContext(stamp, altitude_m=0.05)  # the sonar would sit under the seabed
+    assert frontend.process_message(item.message, item.msgtype, in_pipe) == []
+    assert not frontend.frontend.above_seabed(0.05, 0.0, 0.0)
+    assert frontend.frontend.above_seabed(2.0, 0.0, 0.0)
+    fan, full_scale = fan_from_message(item.message, config.frontends.sonar, item.msgtype)
+    with pytest.raises(ValueError, match="below the seabed"):  # asked directly: bad input
+        frontend.frontend.detect(fan, stamp, full_scale, altitude_m=0.05)
