@@ -17,7 +17,7 @@ import time
 from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -36,13 +36,15 @@ from frontends.observations import (
 )
 from frontends.oracle import ORACLE_MSGTYPE
 from frontends.oracle import decode as decode_oracle
-from frontends.runner import FrontendRunner, FrontendStats, Selection, SensorFrame, select_frontends
 from landmarks.types import LandmarkMap
 from slam.backend import Backend, BackendResult
 from slam.backend_config import BackendConfig
 from slam.config import InfraslamConfig, dump_config
 from slam.mission import Mission, MissionError, TopicInfo, pose_to_matrix, stamp_to_ns
 from slam.runfolder import atomic_write_json, atomic_write_text, create_run_folder, mission_name
+
+if TYPE_CHECKING:  # the runner pulls in the frontends (scipy.signal, ...): only sensors runs
+    from frontends.runner import FrontendStats, Selection, SensorFrame
 
 logger = logging.getLogger(__name__)
 # A DVL altitude older than this (bottom lock lost since) is not given to a frontend, which
@@ -121,6 +123,8 @@ def _oracle_topics(path: Path, infos: Sequence[TopicInfo], config: InfraslamConf
 
 
 def _sensor_selection(path: Path, infos: Sequence[TopicInfo], config: InfraslamConfig) -> Selection:
+    from frontends.runner import select_frontends
+
     selection = select_frontends(config, infos)
     for line in selection.skipped:
         logger.warning("%s", line)
@@ -153,7 +157,12 @@ def run_mission(
     out = Path(run_dir) if run_dir is not None else create_run_folder(config.output.root, name)
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_text(out / "config.yaml", dump_config(config))
-    state = MissionState(config, frontends=FrontendStats() if frontends == "sensors" else None)
+    stats = None
+    if frontends == "sensors":
+        from frontends.runner import FrontendStats
+
+        stats = FrontendStats()
+    state = MissionState(config, frontends=stats)
     try:
         for item in mission_inputs(mission_path, config, frontends, progress, state.frontends):
             state.apply(item)
@@ -216,11 +225,10 @@ def mission_inputs(
         else:
             selection = _sensor_selection(mission_path, infos, config)
             sources = list(selection.streams)
-        optional = [
-            t
-            for t in (topics.imu, topics.depth, topics.ground_truth, topics.altitude)
-            if mission.has_topic(t)
-        ]
+        navigation = [topics.imu, topics.depth, topics.ground_truth]
+        if selection is not None:  # the DVL altitude is for the frontends (the sonar's seabed)
+            navigation.append(topics.altitude)
+        optional = [t for t in navigation if mission.has_topic(t)]
         wanted = [topics.odometry, *optional, *sources]
         counts = {t.name: t.count for t in infos}
         first_ns = min(t.first_ns for t in infos if t.first_ns is not None)
@@ -237,6 +245,8 @@ def mission_inputs(
         if selection is None:
             yield from _in_time_order(decoded)
             return
+        from frontends.runner import FrontendRunner, FrontendStats
+
         with FrontendRunner(
             config, mission, selection, stats if stats is not None else FrontendStats()
         ) as runner:
@@ -252,6 +262,8 @@ def _decoded(
     """Navigation messages as inputs; messages of the observation ``sources`` as frames for
     their frontend carrying the latest AHRS roll and pitch and DVL altitude (``sensors``) or as
     the oracle's observations."""
+    if sensors:
+        from frontends.runner import SensorFrame
     topics = config.mission.topics
     dead_reckoning = _DeadReckoningStream(config.backend)
     attitude: AttitudeMeasurement | None = None
