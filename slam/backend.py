@@ -74,8 +74,10 @@ def _psd(matrix: np.ndarray) -> np.ndarray:
 
 
 def _point_jacobian(rotation: np.ndarray, p_local: np.ndarray) -> np.ndarray:
-    """d(T p)/d(xi) (3, 6) for a right perturbation of ``T`` with rotation ``rotation``."""
-    return np.hstack([rotation @ -factors.skew(p_local), rotation])
+    """d(T p)/d(xi) = R [-[p]x, I], (3, 6) for a point (3,) or (N, 3, 6) for points (N, 3),
+    for a right perturbation of ``T`` with rotation ``rotation``."""
+    skew = factors.skew(p_local)
+    return np.concatenate([rotation @ -skew, np.broadcast_to(rotation, skew.shape)], axis=-1)
 
 
 @dataclass
@@ -329,14 +331,8 @@ class Backend:
         p_kf = p_body @ kf_T_body[:3, :3].T + kf_T_body[:3, 3]
         R_ks = kf_T_sensor[:3, :3]
         cov_kf = R_ks @ covs @ R_ks.T
-        # The DR delta's uncertainty moves each point by d(T p)/d(xi) = R [-[p]x, I].
-        jac = np.concatenate(
-            [
-                -(kf_T_body[:3, :3] @ factors.skew(p_body)),
-                np.broadcast_to(kf_T_body[:3, :3], (len(p_body), 3, 3)),
-            ],
-            axis=2,
-        )
+        # The DR delta's uncertainty moves each point by d(T p)/d(xi).
+        jac = _point_jacobian(kf_T_body[:3, :3], p_body)
         cov_kf += jac @ delta_cov @ jac.transpose(0, 2, 1)
         if isinstance(observation, PointObservation):
             return _Item(frame, observation, p_kf[0], cov_kf[0], world_R_sensor=world_R_sensor)
@@ -750,12 +746,6 @@ class Backend:
     def busy_s(self) -> float:
         """Wall time spent inside the backend so far, seconds."""
         return self._busy_s
-
-    @property
-    def busy_cpu_s(self) -> float:
-        """Process CPU time spent inside the backend so far, seconds (unlike ``busy_s``, not
-        inflated when other processes share the cores)."""
-        return self._busy_cpu_s
 
 
 class _Estimate:
