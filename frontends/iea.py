@@ -549,16 +549,19 @@ def extract(
     instance_class = {k: PIPE for k in range(len(pipes))}
     pipe_instances = instances.copy()  # before the valves take points
     pipe_tree = [cKDTree(xyz[m]) for m in pipes]
+    pipe_diameter: dict[int, float] = {}  # per pipe instance, fitted once
 
     def diameter_at(members: np.ndarray) -> float:
         # The pipe a valve sits on: within the search radius of its points (from the centre,
         # the body of a valve on a wide pipe hides the pipe beyond the radius).
         points = xyz[members[:: max(1, len(members) // 200)]]
-        near = [k for k, tree in enumerate(pipe_tree) if np.isfinite(
-            tree.query(points, distance_upper_bound=cfg.valve_pipe_search_m)[0]).any()]
-        if not near:
+        near = next((k for k, tree in enumerate(pipe_tree) if np.isfinite(
+            tree.query(points, distance_upper_bound=cfg.valve_pipe_search_m)[0]).any()), None)
+        if near is None:
             return cfg.default_pipe_diameter_m
-        return _instance_diameter(xyz[pipes[near[0]]], cfg, fitted[near[0]])
+        if near not in pipe_diameter:
+            pipe_diameter[near] = _instance_diameter(xyz[pipes[near]], cfg, fitted[near])
+        return pipe_diameter[near]
 
     clusters = region_grow(xyz, np.flatnonzero(labels == VALVE), cfg, cfg.min_valve_points)
     cloud_tree = cKDTree(xyz[downsample(xyz, cfg.grow_radius_m / 2.0)]) if clusters else None
@@ -572,7 +575,8 @@ def extract(
         # The seed's 0.1 m steal radius fits its 6 cm pipes; a valve body reaches one pipe
         # diameter either side of its centre.
         steal = max(cfg.steal_radius_m, diameter)
-        stolen = np.flatnonzero((instances >= 0) & (np.linalg.norm(xyz - centre, axis=1) < steal))
+        from_centre = np.linalg.norm(xyz - centre, axis=1)
+        stolen = np.flatnonzero((instances >= 0) & (from_centre < steal))
         points = np.union1d(members, stolen)
         up = -centre / np.linalg.norm(centre)  # towards the downward-looking sensor
         valve_type, transform, fitness, rmse = register_valve(xyz[points], up, diameter, cfg)
@@ -581,7 +585,7 @@ def extract(
         # The registered model says where the valve is: the points on it join (its body's
         # flanks often fall outside the steal radius or sit under the pipe label).
         model = load_valve_model(valve_type) * diameter @ transform[:3, :3].T + transform[:3, 3]
-        near_centre = np.flatnonzero(np.linalg.norm(xyz - centre, axis=1) < 2.0 * diameter)
+        near_centre = np.flatnonzero(from_centre < 2.0 * diameter)
         gap, _ = cKDTree(model).query(xyz[near_centre], distance_upper_bound=threshold_voxel(
             diameter, cfg) * 3.0)
         points = np.union1d(points, near_centre[np.isfinite(gap)])
@@ -611,12 +615,12 @@ def extract(
     # A valve sits on a pipe: one registered off every run's axis is clutter by a pipe (a
     # rock); its points go back to their pipes.
     if runs:
-        off_pipe = [v for v in valves if not _on_a_pipe(v, runs)]
-        for valve in off_pipe:
+        on_pipe = [_on_a_pipe(v, runs) for v in valves]
+        for valve in itertools.compress(valves, [not on for on in on_pipe]):
             taken = valve.points[instances[valve.points] == valve.instance]
             instances[taken] = pipe_instances[taken]
             del instance_class[valve.instance]
-        valves = [v for v in valves if not any(v is o for o in off_pipe)]
+        valves = list(itertools.compress(valves, on_pipe))
     for valve in valves:
         refine_valve(valve, runs, cfg)
     # A skeleton junction on a straight pipe (a ragged outline) is no tee: only one that

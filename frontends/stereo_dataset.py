@@ -166,7 +166,7 @@ def _poses(gt_map, seabed, rng: np.random.Generator, count: int) -> list[np.ndar
 
 def _appearance(xyz, rgb, labels, flat: bool, rng: np.random.Generator, test: bool):
     """Cloud-level randomisation of colour, background, range noise, holes and speckle; returns
-    the new (xyz, rgb, labels, keep mask of the input points)."""
+    the new (xyz, rgb, labels)."""
     rgb = rgb.copy()
     background = labels == BACKGROUND
     if flat or rng.random() < 0.1:
@@ -196,7 +196,7 @@ def _appearance(xyz, rgb, labels, flat: bool, rng: np.random.Generator, test: bo
         xyz = np.concatenate([xyz, xyz[pick] * rng.uniform(0.6, 0.98, (speckle, 1))])
         rgb = np.concatenate([rgb, rng.uniform(0.0, 1.0, (speckle, 3))])
         labels = np.concatenate([labels, np.zeros(speckle, np.uint8)])
-    return xyz.astype(np.float32), rgb.astype(np.float32), labels, keep
+    return xyz.astype(np.float32), rgb.astype(np.float32), labels
 
 
 def generate(seed: int, worlds: int, per_world: int, test: bool = False, first_world: int = 0,
@@ -237,8 +237,8 @@ def generate(seed: int, worlds: int, per_world: int, test: bool = False, first_w
                                      min_points[0])
             true_valves = visible_valves(sim_class, instance, world.map, sensor_T_world,
                                          min_points[1])
-            xyz, rgb, labels, _ = _appearance(cloud.xyz, cloud.rgb, seed000_classes(sim_class),
-                                              flat, rng, test)
+            xyz, rgb, labels = _appearance(cloud.xyz, cloud.rgb, seed000_classes(sim_class),
+                                           flat, rng, test)
             samples.append(StereoSample(xyz, rgb, labels, true_runs, true_valves))
     progress.close()
     return samples
