@@ -43,15 +43,6 @@ from slam.mission import SonarFan
 TEST_SPLIT = 9000  # dataset seeds of the held-out split (training uses 1000+, 2000+)
 
 
-def _fan(sample: SonarSample) -> SonarFan:
-    return SonarFan(
-        sample.intensity.astype(np.float32),
-        sample.ranges_m,
-        sample.azimuths_rad,
-        sample.elevation_aperture_rad,
-    )
-
-
 def evaluate(frontend: SonarFrontend, samples: list[SonarSample]) -> dict:
     """Mask, geometry and false-positive scores of one frontend over a split."""
     predicted, truth, per_image = [], [], []
@@ -59,7 +50,7 @@ def evaluate(frontend: SonarFrontend, samples: list[SonarSample]) -> dict:
     unmatched = detections = pipe_free = pipe_free_hits = pipe_hits = 0
     for sample in samples:
         detection = frontend.detect(
-            _fan(sample), 0, 255.0, sample.altitude_m, sample.roll_rad, sample.pitch_rad
+            sample.fan(), 0, 255.0, sample.altitude_m, sample.roll_rad, sample.pitch_rad
         )
         if not sample.has_structure:
             pipe_free += 1
@@ -70,9 +61,8 @@ def evaluate(frontend: SonarFrontend, samples: list[SonarSample]) -> dict:
         predicted.append(detection.mask)
         truth.append(sample.pipe_mask)
         per_image.append(dice_iou(detection.mask, sample.pipe_mask)["dice"])
-        rotation = detection.seabed.level_R_sonar
         found_run = False
-        runs_level = [((rotation @ p0)[:2], (rotation @ p1)[:2]) for p0, p1, _ in sample.runs_sonar]
+        runs_level = sample.runs_level(detection.seabed.level_R_sonar)
         for trace in detection.traces:
             detections += 1
             error_deg, lateral_m, matched = trace_errors(trace.xy, runs_level)

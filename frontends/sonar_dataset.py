@@ -17,6 +17,8 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 from tqdm import tqdm
 
+from slam.mission import SonarFan
+
 STRUCTURE_CLASSES = (3, 4, 5, 6, 7, 8, 9, 10)  # sim.sensors.labels: pipe ... sewer joint
 PIPE_CLASSES = (3, 4, 5, 6, 7)  # pipe, valve, elbow, tee, pipe end: what the U-Net learns
 FAN_RANGE_M = 10.5  # the fan's reach on the seabed (10 m slant range), with a margin
@@ -54,6 +56,20 @@ class SonarSample:
     def has_pipe(self) -> bool:
         """Whether any pipe or fitting is labelled in this ping."""
         return bool(self.pipe_mask.any())
+
+    def fan(self) -> SonarFan:
+        """The ping as the sonar frontend's input (float32 intensity, 0..255)."""
+        return SonarFan(
+            self.intensity.astype(np.float32),
+            self.ranges_m,
+            self.azimuths_rad,
+            self.elevation_aperture_rad,
+        )
+
+    def runs_level(self, level_R_sonar: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
+        """The runs as segments of the levelled plane (``trace_errors``' ground truth)."""
+        rotation = level_R_sonar
+        return [((rotation @ p0)[:2], (rotation @ p1)[:2]) for p0, p1, _ in self.runs_sonar]
 
 
 def generate(

@@ -132,13 +132,20 @@ def quadratic_trace(
     u = (t - t.min()) / length  # a unit parameter keeps the fit well conditioned
     # Second order, unless the projections pile up on too few positions for it (a line then).
     degree = min(2, np.unique(np.round(u, 3)).size - 1)
-    coeffs = np.polyfit(u, xy, degree)  # (degree + 1, 2): one polynomial per coordinate
+    coeffs, rms = _polynomial_fit(u, xy, degree)
     count = max(2, int(np.ceil(length / spacing_m)) + 1)
     s = np.linspace(0.0, 1.0, count)
     samples = np.stack([np.polyval(coeffs[:, k], s) for k in range(2)], axis=1)
-    fitted = np.stack([np.polyval(coeffs[:, k], u) for k in range(2)], axis=1)
-    rms = float(np.sqrt(np.mean(np.sum((xy - fitted) ** 2, axis=1))))
     return samples, regression_sigma(rms, u * length, s * length)
+
+
+def _polynomial_fit(u: np.ndarray, xy: np.ndarray, degree: int) -> tuple[np.ndarray, float]:
+    """Least-squares polynomials ``x(u), y(u)`` of ``degree`` through ``xy`` (N, 2): their
+    coefficients (degree + 1, 2), one column per coordinate, and the RMS distance of the
+    points to the fit."""
+    coeffs = np.polyfit(u, xy, degree)
+    fitted = np.stack([np.polyval(coeffs[:, k], u) for k in range(2)], axis=1)
+    return coeffs, float(np.sqrt(np.mean(np.sum((xy - fitted) ** 2, axis=1))))
 
 
 def split_at_corner(
@@ -155,9 +162,7 @@ def split_at_corner(
         return [whole]
     curve, t = principal_curve(xy)
     u = (t - t.min()) / max(float(np.ptp(t)), 1e-12)
-    coeffs = np.polyfit(u, xy, 2)
-    fitted = np.stack([np.polyval(coeffs[:, k], u) for k in range(2)], axis=1)
-    if np.sqrt(np.mean(np.sum((xy - fitted) ** 2, axis=1))) <= max_rms_m:
+    if _polynomial_fit(u, xy, 2)[1] <= max_rms_m:
         return [whole]
     chord = curve[-1] - curve[0]
     chord /= max(float(np.linalg.norm(chord)), 1e-12)
@@ -248,10 +253,11 @@ class LearnedSonarDetector:
                 ranges_m[rows], azimuths_rad[cols], cfg.pipe_diameter_m
             )
             pixels = np.column_stack([rows, cols])[valid]
-            for piece in split_at_corner(p_level[valid, :2], cfg.max_fit_rms_m, cfg.min_length_m):
+            axis_xy = p_level[valid, :2]
+            for piece in split_at_corner(axis_xy, cfg.max_fit_rms_m, cfg.min_length_m):
                 if len(traces) == cfg.max_segments:
                     break
-                fit = quadratic_trace(p_level[valid, :2][piece], cfg.sample_spacing_m)
+                fit = quadratic_trace(axis_xy[piece], cfg.sample_spacing_m)
                 if fit is None:
                     continue
                 samples, sigma = fit

@@ -17,7 +17,6 @@ from frontends.sonar_learned import (
     wiener_deconvolve,
 )
 from slam.config import InfraslamConfig
-from slam.mission import SonarFan
 
 AZIMUTHS = np.linspace(np.radians(65.0), -np.radians(65.0), 512)
 
@@ -95,14 +94,11 @@ def test_shipped_unet_segments_held_out_pings(held_out_pings):
     frontend = SonarFrontend(SonarConfig(detector="learned"), InfraslamConfig().rig.base_T("sonar"))
     predicted, truth, matches = [], [], []
     for sample in held_out_pings:
-        fan = SonarFan(sample.intensity.astype(np.float32), sample.ranges_m, sample.azimuths_rad,
-                       sample.elevation_aperture_rad)
-        detection = frontend.detect(fan, 0, 255.0, sample.altitude_m, sample.roll_rad,
+        detection = frontend.detect(sample.fan(), 0, 255.0, sample.altitude_m, sample.roll_rad,
                                     sample.pitch_rad)
         predicted.append(detection.mask)
         truth.append(sample.pipe_mask)
-        rotation = detection.seabed.level_R_sonar
-        runs_level = [((rotation @ p0)[:2], (rotation @ p1)[:2]) for p0, p1, _ in sample.runs_sonar]
+        runs_level = sample.runs_level(detection.seabed.level_R_sonar)
         matches += [trace_errors(trace.xy, runs_level) for trace in detection.traces]
     assert dice_iou(np.stack(predicted), np.stack(truth))["dice"] > 0.6
     # Most traces lie on a true run. (Their direction is not asserted here: a U-Net component
