@@ -484,6 +484,18 @@ def simulate_command(
         typer.echo(f"preview: {path}")
 
 
+def _echo_map_rows(metrics: dict) -> None:
+    """Print one line per landmark class of a run's `metrics.json` map section."""
+    for kind, values in metrics.get("map", {}).items():
+        rmse = values.get("position_rmse_m")
+        typer.echo(
+            f"  {kind:<9} est {values['n_est']:>3} gt {values['n_gt']:>3}  "
+            f"P {values['precision']:.2f} R {values['recall']:.2f}  "
+            f"RMSE {'-' if rmse is None else f'{100 * rmse:.1f} cm'}  "
+            f"duplicates {values['duplicates']}"
+        )
+
+
 @app.command("run")
 def run_command(
     mission: Annotated[
@@ -534,13 +546,7 @@ def run_command(
     if trajectory:
         slam, dr = trajectory["slam"]["ate_rmse_m"], trajectory["dr"]["ate_rmse_m"]
         typer.echo(f"ATE RMSE: SLAM {slam:.3f} m, DR {dr:.3f} m (ratio {slam / dr:.2f})")
-    for kind, values in metrics.get("map", {}).items():
-        rmse = values.get("position_rmse_m")
-        typer.echo(
-            f"  {kind:<9} est {values['n_est']:>3} gt {values['n_gt']:>3}  "
-            f"P {values['precision']:.2f} R {values['recall']:.2f}  "
-            f"RMSE {'-' if rmse is None else f'{rmse:.3f} m'}  duplicates {values['duplicates']}"
-        )
+    _echo_map_rows(metrics)
     runtime = metrics["runtime"]
     typer.echo(
         f"iSAM2 update median {runtime['isam2_update_ms_median']:.1f} ms, "
@@ -579,13 +585,7 @@ def demo_command(
     run = run_mission(simulated.mission_path, cfg, out / "run", frontends="oracle")
     typer.echo(f"[3/3] evaluating {run.run_dir}")
     typer.echo(compare_run(run.run_dir, cfg.evaluation).to_text())
-    for kind, values in run.metrics.get("map", {}).items():
-        rmse = values.get("position_rmse_m")
-        typer.echo(
-            f"  {kind:<9} P {values['precision']:.2f} R {values['recall']:.2f}  "
-            f"RMSE {'-' if rmse is None else f'{100 * rmse:.1f} cm'}  "
-            f"duplicates {values['duplicates']}"
-        )
+    _echo_map_rows(run.metrics)
     products = sorted(p.name for p in run.run_dir.iterdir() if not p.name.startswith("."))
     typer.echo(f"run folder {run.run_dir}: {', '.join(products)}")
     if (run.run_dir / "report.html").is_file():
