@@ -3,9 +3,16 @@ segmentation mode (geometric; learned and both when the network's weights exist)
 
 Held-out simulated set (default): clouds of simulator worlds never used in training, with a
 shifted appearance (``frontends.stereo_dataset``, test split, as seed 000's T_EXTRA): point
-2mF1 and instance F1 (seed 000 eq. 1-5) and the IEA errors of seed 000 table 5 against the
-visible part of every true run and the true valves. ``--sim MISSION_DIR`` scores a mission
-written by ``infraslam simulate`` (stereo clouds and ``/sim/labels/stereo``) instead.
+2mF1 and instance F1 (seed 000 eq. 1-5) and the IEA errors of seed 000 table 5 (pipe length and
+direction, elbow and connection positions, valve position and direction, valve type) against
+what seed 000's annotators drew: the visible part of every true run (runs meeting in line at a
+node with nothing else seen there are one pipe, and a run is cut where its labelled points
+leave a gap wider than the union distance), the elbows and connections where visible runs meet,
+the true valves. ``gt_segmentation`` holds the same figures of the IEA alone, run on the true
+labels: seed 000's table 5 scores its IEA against information annotated on the segmentation it
+was given, so that is the column its targets compare with; the top-level figures are of the
+whole frontend. ``--sim MISSION_DIR`` scores a mission written by ``infraslam simulate`` (stereo
+clouds and ``/sim/labels/stereo``) instead.
 
 Real data (``../shared/data/real/stereo_uib``, when present): per frame the pipe instances,
 runs, valves and time, a picture per frame (chosen mode, full run), the spread of the pipe
@@ -25,6 +32,7 @@ Usage:
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import sys
 import time
@@ -128,57 +136,169 @@ def mission_samples(mission_dir: Path, max_frames: int, cfg: StereoConfig) -> li
 
 
 def sim_part(frontend: StereoFrontend, samples: list) -> dict:
-    """Point and instance scores (seed 000 eq. 1-5) and IEA errors on labelled samples."""
-    from eval.detection_metrics import instance_scores, per_class_scores
-    from frontends.iea import region_grow
+    """Point and instance scores (seed 000 eq. 1-5) and IEA errors on labelled samples: of the
+    whole frontend, and (``gt_segmentation``) of the IEA alone on the true labels."""
+    from frontends.iea import extract
 
     cfg = frontend.cfg
-    names = np.array(["background", "pipe", "valve"], dtype=object)
-    predicted, truth, pred_inst, true_inst, times, iea_frames = [], [], [], [], [], []
-    pred_class: dict[int, str] = {}
-    true_class: dict[int, str] = {}
-    for frame, sample in enumerate(tqdm(samples, desc=f"sim {cfg.segmentation}", leave=False)):
+    times, found, on_truth, kept_samples = [], [], [], []
+    for sample in tqdm(samples, desc=f"sim {cfg.segmentation}", leave=False):
         cloud = make_cloud(sample.xyz, sample.rgb)
         start = time.process_time()
         result = frontend.run(cloud)
         times.append((len(cloud), (time.process_time() - start) * 1e3))
         # The frontend drops points beyond its range: score the points it kept.
         kept = sample.xyz[:, 2] < cfg.max_range_m
-        gt_class = sample.labels[kept]
-        xyz = sample.xyz[kept]
-        predicted.append(names[result.extraction.point_labels()])
+        kept_samples.append((sample.xyz[kept], sample.labels[kept], sample))
+        found.append(result.extraction)
+        on_truth.append(extract(sample.xyz[kept], sample.labels[kept], cfg))
+    scores = frame_scores(found, kept_samples, cfg)
+    truth = frame_scores(on_truth, kept_samples, cfg)
+    truth.pop("point_2mF1")  # 1 by construction
+    return {"frames": len(samples), **scores, "gt_segmentation": truth, "times": times}
+
+
+def frame_scores(extractions: list, kept_samples: list, cfg: StereoConfig) -> dict:
+    """Point 2mF1, instance F1 and the IEA errors of one extraction per sample."""
+    from eval.detection_metrics import instance_scores, per_class_scores
+    from frontends.iea import region_grow
+
+    names = np.array(["background", "pipe", "valve"], dtype=object)
+    predicted, truth, pred_inst, true_inst, iea_frames = [], [], [], [], []
+    pred_class: dict[int, str] = {}
+    true_class: dict[int, str] = {}
+    for frame, (extraction, (xyz, gt_class, sample)) in enumerate(
+            zip(extractions, kept_samples, strict=True)):
+        predicted.append(names[extraction.point_labels()])
         truth.append(names[gt_class])
         # Instance ids unique over frames: frame * 10^6 + id.
-        inst = result.extraction.instances
+        inst = extraction.instances
         pred_inst.append(np.where(inst >= 0, frame * 10**6 + inst, -1))
-        for k, cls in result.extraction.instance_class.items():
+        for k, cls in extraction.instance_class.items():
             pred_class[frame * 10**6 + k] = str(names[cls])
-        # True instances as seed 000 forms them: the same clustering on the true labels.
+        # True instances as seed 000 forms them: the same clustering on the true labels;
+        # clusters of one true valve (its handle apart from its body) are that one valve.
         gt_id = np.full(len(gt_class), -1, np.int64)
+        valve_ids: dict[int, int] = {}
         for cls, minimum in ((PIPE, cfg.min_pipe_points), (VALVE, cfg.min_valve_points)):
             for members in region_grow(xyz, np.flatnonzero(gt_class == cls), cfg, minimum):
                 gid = frame * 10**6 + len(true_class)
+                if cls == VALVE and sample.true_valves:
+                    dist = [np.linalg.norm(xyz[members].mean(0) - v[0])
+                            for v in sample.true_valves]
+                    if min(dist) < 0.3:
+                        gid = valve_ids.setdefault(int(np.argmin(dist)), gid)
                 gt_id[members] = gid
                 true_class[gid] = str(names[cls])
         true_inst.append(gt_id)
+        elbows, tees = true_joints(sample.true_runs, sample.true_valves, cfg.union_angle_deg)
+        true_runs = visible_pieces(
+            straight_true_runs(sample.true_runs, sample.true_valves, cfg.union_angle_deg),
+            xyz[gt_class == PIPE], cfg.union_distance_m, cfg.min_pipe_points)
         iea_frames.append({
-            "runs": [(r.p0, r.p1) for r in result.extraction.runs],
-            "valves": [(v.centre, v.axis, v.valve_type) for v in result.extraction.valves],
-            "true_runs": sample.true_runs, "true_valves": sample.true_valves,
+            "runs": [(r.p0, r.p1) for r in extraction.runs],
+            "valves": [(v.centre, v.axis, v.valve_type) for v in extraction.valves],
+            "elbows": extraction.elbows, "tees": extraction.tees,
+            "true_runs": true_runs, "true_valves": sample.true_valves,
+            "true_elbows": elbows, "true_tees": tees,
         })
     point = per_class_scores(np.concatenate(predicted), np.concatenate(truth),
                              ("background", "pipe", "valve"))
     inst = instance_scores(np.concatenate(pred_inst), pred_class, np.concatenate(true_inst),
                            true_class)
-    return {"frames": len(samples), "point_2mF1": point["2mF1"], "instance_f1": inst["mF1"],
-            "times": times, **iea_errors(iea_frames)}
+    return {"point_2mF1": round(point["2mF1"], 4), "instance_f1": round(inst["mF1"], 4),
+            **iea_errors(iea_frames)}
+
+
+def straight_true_runs(true_runs: list, true_valves: list, parallel_deg: float) -> list:
+    """The visible true runs with those that meet in line at a node with no valve joined: a
+    straight pipe through a tee whose branch is out of view is one pipe vector to seed 000's
+    annotators (and to its IEA, which sees no joint there)."""
+    runs = list(true_runs)
+    cos_parallel = np.cos(np.radians(parallel_deg))
+    joined = True
+    while joined:
+        joined = False
+        for (i, a), (j, b) in itertools.combinations(enumerate(runs), 2):
+            if abs(a[2] @ b[2]) < cos_parallel:
+                continue
+            meet = [(p, q) for p in (a[0], a[1]) for q in (b[0], b[1])
+                    if np.linalg.norm(p - q) < 0.01]
+            if not meet or any(np.linalg.norm(meet[0][0] - v[0]) < 0.05 for v in true_valves):
+                continue
+            branch = [c for k, c in enumerate(runs) if k not in (i, j) and min(
+                np.linalg.norm(c[0] - meet[0][0]), np.linalg.norm(c[1] - meet[0][0])) < 0.01]
+            if branch:
+                continue
+            ends = np.array([a[0], a[1], b[0], b[1]])
+            t = (ends - a[0]) @ a[2]
+            runs[i] = (a[0] + t.min() * a[2], a[0] + t.max() * a[2], a[2])
+            del runs[j]
+            joined = True
+            break
+    return runs
+
+
+def visible_pieces(true_runs: list, pipe_xyz: np.ndarray, max_gap_m: float,
+                   min_points: int, reach_m: float = 0.15) -> list:
+    """The true runs cut where their labelled points (within ``reach_m`` of the axis) leave a
+    gap wider than ``max_gap_m`` along it: seed 000's annotators drew what the cloud shows, and
+    its IEA joins pieces of one pipe across gaps up to its union distance, no wider. Pieces with
+    fewer than ``min_points`` points are left out."""
+    out = []
+    for p0, p1, d in true_runs:
+        rel = pipe_xyz - p0
+        t = rel @ d
+        off = np.linalg.norm(rel - np.outer(t, d), axis=1)
+        t = np.sort(t[(off < reach_m) & (t >= 0.0) & (t <= (p1 - p0) @ d)])
+        if len(t) == 0:
+            out.append((p0, p1, d))  # the extent came from the fittings' points only
+            continue
+        breaks = np.flatnonzero(np.diff(t) > max_gap_m)
+        for piece in np.split(t, breaks + 1):
+            if len(piece) >= min_points:
+                out.append((p0 + piece[0] * d, p0 + piece[-1] * d, d))
+    return out
+
+
+def true_joints(true_runs: list, true_valves: list, parallel_deg: float) -> tuple[list, list]:
+    """Elbows and connections among the visible true runs: a point where two of them end
+    and their directions differ by more than ``parallel_deg`` is an elbow, one where three or
+    more end is a connection (tee); not where a valve is (runs end at valves too)."""
+    ends = [(end, d) for p0, p1, d in true_runs for end in (p0, p1)]
+    elbows, tees, used = [], [], set()
+    for i, (point, _) in enumerate(ends):
+        if i in used:
+            continue
+        group = [j for j, (q, _) in enumerate(ends) if np.linalg.norm(q - point) < 0.01]
+        used.update(group)
+        if any(np.linalg.norm(point - valve[0]) < 0.01 for valve in true_valves):
+            continue
+        directions = [ends[j][1] for j in group]
+        if len(group) >= 3:
+            tees.append(point)
+        elif len(group) == 2 and abs(directions[0] @ directions[1]) < np.cos(
+                np.radians(parallel_deg)):
+            elbows.append(point)
+    return elbows, tees
+
+
+def _point_errors(found: list, true: list, gate_m: float = 0.3) -> list[float]:
+    """Distance (cm) of each found point to the nearest true one, when within ``gate_m``."""
+    out = []
+    for p in found:
+        dist = [np.linalg.norm(p - q) for q in true]
+        if dist and min(dist) < gate_m:
+            out.append(min(dist) * 100.0)
+    return out
 
 
 def iea_errors(frames: list[dict]) -> dict:
     """Seed 000 table 5 errors: each predicted run against the true run it overlaps most
-    (parallel within 20 degrees, axis within 0.25 m), each valve against the nearest true one
-    within 0.3 m, like the seed's comparison with annotated information."""
+    (parallel within 20 degrees, axis within 0.25 m), each valve, elbow and connection against
+    the nearest true one within 0.3 m, like the seed's comparison with annotated information."""
     length, direction, position, valve_dir, type_ok = [], [], [], [], []
+    elbow, tee = [], []
     for frame in frames:
         for p0, p1 in frame["runs"]:
             d = (p1 - p0) / np.linalg.norm(p1 - p0)
@@ -203,14 +323,22 @@ def iea_errors(frames: list[dict]) -> dict:
                 position.append(min(dist) * 100.0)
                 valve_dir.append(np.degrees(np.arccos(min(1.0, abs(axis @ g[1])))))
                 type_ok.append(valve_type == g[2])
+        elbow += _point_errors(frame["elbows"], frame["true_elbows"])
+        tee += _point_errors(frame["tees"], frame["true_tees"])
 
     def mean(values: list) -> float | None:
         return round(float(np.mean(values)), 3) if values else None
 
     return {"pipe_length_err_cm": mean(length), "pipe_dir_err_deg": mean(direction),
             "valve_pos_err_cm": mean(position), "valve_dir_err_deg": mean(valve_dir),
-            "valve_type_acc": mean(type_ok), "matched_runs": len(length),
-            "matched_valves": len(position)}
+            "valve_type_acc": mean(type_ok), "elbow_err_cm": mean(elbow),
+            "connection_err_cm": mean(tee), "matched_runs": len(length),
+            "matched_valves": len(position), "matched_elbows": len(elbow),
+            "matched_connections": len(tee),
+            "elbows": sum(len(f["elbows"]) for f in frames),
+            "true_elbows": sum(len(f["true_elbows"]) for f in frames),
+            "connections": sum(len(f["tees"]) for f in frames),
+            "true_connections": sum(len(f["true_tees"]) for f in frames)}
 
 
 def ms_per_frame(times: list[tuple[int, float]]) -> float:
@@ -220,8 +348,9 @@ def ms_per_frame(times: list[tuple[int, float]]) -> float:
 
 KEYS = ("point_2mF1", "instance_f1", "pipe_length_err_cm", "pipe_dir_err_deg",
         "valve_pos_err_cm", "valve_type_acc", "ms_per_frame")
-EXTRA_KEYS = ("valve_dir_err_deg", "matched_runs", "matched_valves", "real_frames_ok",
-              "real_frames")
+EXTRA_KEYS = ("valve_dir_err_deg", "elbow_err_cm", "connection_err_cm", "matched_runs",
+              "matched_valves", "matched_elbows", "elbows", "true_elbows", "matched_connections",
+              "connections", "true_connections", "real_frames_ok", "real_frames")
 
 
 def evaluate_mode(cfg: StereoConfig, samples: list, frames: list[int], out_dir: Path | None):
@@ -236,12 +365,16 @@ def evaluate_mode(cfg: StereoConfig, samples: list, frames: list[int], out_dir: 
         times += real["times"]
         row["real_frames_ok"] = sum(r["ok"] for r in real["rows"])
         row["real_frames"] = len(real["rows"])
+        if real["spread"] is not None:
+            row["real_axis_frames"] = real["spread"].frames
+            row["real_axis_angle_to_mean_deg"] = np.round(real["spread"].angle_to_mean_deg,
+                                                          1).tolist()
+            row["real_axis_offset_m"] = np.round(real["spread"].offset_to_line_m, 3).tolist()
     sim = sim_part(frontend, samples)
     row.update({key: sim[key] for key in KEYS + EXTRA_KEYS if key in sim})
     times += sim["times"]
     row["ms_per_frame"] = round(ms_per_frame(times), 1)
-    row["point_2mF1"] = round(row["point_2mF1"], 4)
-    row["instance_f1"] = round(row["instance_f1"], 4)
+    row["gt_segmentation"] = sim["gt_segmentation"]
     return row, real
 
 
@@ -304,11 +437,15 @@ def main(argv: list[str] | None = None) -> int:
     print(f"\n{len(samples)} frames of {source}; seed 000 targets in the first column")
     targets = {"point_2mF1": ">= 0.90", "instance_f1": ">= 0.96", "pipe_length_err_cm": "<= 1.94",
                "pipe_dir_err_deg": "<= 4.20", "valve_pos_err_cm": "<= 1.63",
-               "valve_type_acc": ">= 0.85", "ms_per_frame": "<= 150"}
-    print(f"{'':>20} {'target':>8} " + " ".join(f"{m:>10}" for m in modes))
+               "valve_type_acc": ">= 0.85", "ms_per_frame": "<= 150",
+               "valve_dir_err_deg": "<= 13.31", "elbow_err_cm": "<= 2.70",
+               "connection_err_cm": "<= 1.69"}
+    # The IEA on the true labels shares every mode's extraction code: one column.
+    gt = rows[modes[0]]["gt_segmentation"]
+    print(f"{'':>20} {'target':>8} " + " ".join(f"{m:>10}" for m in modes) + "   true labels")
     for key in KEYS + EXTRA_KEYS:
         values = " ".join(f"{rows[m].get(key)!s:>10}" for m in modes)
-        print(f"{key:>20} {targets.get(key, ''):>8} {values}")
+        print(f"{key:>20} {targets.get(key, ''):>8} {values}   {gt.get(key, '')!s:>10}")
     return 0
 
 

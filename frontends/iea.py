@@ -14,11 +14,15 @@ Steps (defaults from the authors' public code, see ``StereoConfig``):
    proportion on wider ones) and flattened into its plane, closed (6x6) and opened (2x2),
    thinned; chains of >= 8 voxels between ends and junctions; junctions are connections
    (tees);
-5. elbows where a chain bends more than 60 degrees over 10 voxels either side; the chain is cut
-   there into straight runs, each along the principal axis of its points;
+5. elbows where a chain bends more than 60 degrees over 10 voxels either side, and where a
+   piece strays from its chord by more than the pipe's width with its two sides more than the
+   union angle apart (a 45-degree elbow); the chain is cut there into straight runs, each along
+   the principal axis of its points; an instance too short for a chain is one run;
 6. runs of one pipe (across instances too) whose ends are within 0.15 m and directions within
-   15 degrees are one run; then cut again at valves and at tees (junctions where runs of two
-   directions meet, and runs ending on another's side);
+   15 degrees are one run (a piece too short to have a direction joins a run whose axis runs
+   through it), lengthened over clusters too small for instances that lie in line; then cut
+   again at valves and at tees (junctions where runs of two directions meet, and runs ending on
+   another's side); elbows and tees moved to where the runs' axes meet;
 7. each straight run: its axis (a cylinder fit to its points), length, grip point;
 8. valve direction refined from the pipes near it (one pipe: its direction; two or three with
    two parallel: theirs; three pipes: a 3-way valve).
@@ -148,9 +152,12 @@ def threshold_voxel(diameter: float, cfg: StereoConfig) -> float:
 
 
 def register_valve(
-    points: np.ndarray, up: np.ndarray, diameter: float, cfg: StereoConfig
+    points: np.ndarray, up: np.ndarray, diameter: float, cfg: StereoConfig,
+    labelled: np.ndarray | None = None,
 ) -> tuple[str, np.ndarray, float, float]:
-    """Best (valve type, 4x4 sensor_T_model, fitness, rmse) of the models against ``points``.
+    """Best (valve type, 4x4 sensor_T_model, fitness, rmse) of the models against ``points``;
+    ``labelled`` (default: all of them) are the ones the segmentation called valve, which the
+    model must explain (pipe points taken near a valve run on past its ports).
 
     Every model, scaled to ``diameter``, starts at the points' centroid with its stem along
     ``up`` at each of the yaw steps; all starts are scored by their fraction of model points
@@ -159,6 +166,7 @@ def register_valve(
     """
     import open3d as o3d
 
+    labelled = points if labelled is None else labelled
     points = points[downsample(points, threshold_voxel(diameter, cfg))]
     threshold = cfg.valve_icp_threshold_m * max(1.0, diameter / REFERENCE_DIAMETER_M)
     tree = cKDTree(points)
@@ -192,10 +200,10 @@ def register_valve(
             o3d.pipelines.registration.TransformationEstimationPointToPoint(),
             o3d.pipelines.registration.ICPConvergenceCriteria(max_iteration=15),
         )
-        # Two-sided fitness: the model must explain the instance as well as the instance the
-        # model, or any blob larger than a valve (a rock by a pipe) would score high.
+        # Two-sided fitness: the model must explain the valve-labelled points as well as they
+        # the model, or any blob larger than a valve (a rock by a pipe) would score high.
         moved = np.asarray(source.transform(result.transformation).points)
-        back, _ = cKDTree(moved).query(points, distance_upper_bound=threshold)
+        back, _ = cKDTree(moved).query(labelled, distance_upper_bound=threshold)
         fitness = min(float(result.fitness), float(np.isfinite(back).mean()))
         if fitness > best[2]:
             best = (valve_type, np.asarray(result.transformation), fitness,
@@ -275,7 +283,10 @@ def pipe_runs(xyz: np.ndarray, members: np.ndarray, instance: int, cfg: StereoCo
         lookahead = max(cfg.elbow_lookahead, int(np.ceil(width_px)))
         sharp = [b for b in bends(chain3d, lookahead, cfg.elbow_angle_deg)
                  if min_leg <= b < len(chain) - min_leg]
-        cuts = [0, *sharp, len(chain) - 1]
+        # A straight run strays from its chord by less than its width.
+        cuts = _straight_cuts(chain3d, [0, *sharp, len(chain) - 1], width_px * voxel,
+                              max(min_leg, int(1.5 * width_px)),
+                              np.cos(np.radians(cfg.union_angle_deg)))
         elbows += [chain3d[c] for c in cuts[1:-1]]
         for a, b in itertools.pairwise(cuts):
             if b - a + 1 < cfg.min_chain_voxels:
@@ -284,9 +295,19 @@ def pipe_runs(xyz: np.ndarray, members: np.ndarray, instance: int, cfg: StereoCo
             if np.linalg.norm(direction) < 1e-6:
                 continue
             direction /= np.linalg.norm(direction)
-            # The run's points: those under its pixels (its width around the chain).
+            # The run's points: those under its pixels (its width around the chain), short of
+            # an elbow cut (the pixels there reach round the corner into the next run).
             near = tree.query_ball_point(chain[a:b + 1], r=cfg.closing_size, return_sorted=False)
             idx = np.unique(np.concatenate([np.asarray(n, int) for n in near]))
+            along = (pts[idx] - chain3d[a]) @ direction
+            inside = np.ones(len(idx), bool)
+            if a > 0:
+                inside &= along >= 0.0
+            if b < len(chain) - 1:
+                inside &= along <= (chain3d[b] - chain3d[a]) @ direction
+            if inside.sum() < 6:
+                continue
+            idx = idx[inside]
             direction = _principal_direction(pts[idx], direction, width_px * voxel)
             parallel = cylinder is not None and abs(cylinder.direction @ direction) > np.cos(
                 np.radians(cfg.union_angle_deg))
@@ -300,6 +321,35 @@ def pipe_runs(xyz: np.ndarray, members: np.ndarray, instance: int, cfg: StereoCo
                                   diameter, instance))
     tees = list(flat.pixel_points(junctions)) if len(junctions) else []
     return runs, elbows, _merge_points(tees, cfg.grow_radius_m)
+
+
+def _straight_cuts(chain3d: np.ndarray, cuts: list[int], tolerance: float, min_leg: int,
+                   cos_parallel: float) -> list[int]:
+    """``cuts`` with every piece between two cuts split further (Douglas-Peucker) where the
+    chain strays more than ``tolerance`` from the piece's chord and the two sides differ in
+    direction by more than the union angle: a bend gentler than the elbow angle (a 45-degree
+    elbow) still ends a straight run, and the runs either side would never be united."""
+    out = [cuts[0]]
+    for a, b in itertools.pairwise(cuts):
+        stack, done = [(a, b)], []
+        while stack:
+            lo, hi = stack.pop()
+            chord = chain3d[hi] - chain3d[lo]
+            rel = chain3d[lo + min_leg:hi - min_leg + 1] - chain3d[lo]
+            if len(rel) == 0 or np.linalg.norm(chord) < 1e-9:
+                done.append(hi)
+                continue
+            unit = chord / np.linalg.norm(chord)
+            off = np.linalg.norm(rel - np.outer(rel @ unit, unit), axis=1)
+            k = lo + min_leg + int(np.argmax(off))
+            before, after = chain3d[k] - chain3d[lo], chain3d[hi] - chain3d[k]
+            bent = before @ after < cos_parallel * np.linalg.norm(before) * np.linalg.norm(after)
+            if off.max() > tolerance and bent:
+                stack += [(k, hi), (lo, k)]  # the first half pops first
+            else:
+                done.append(hi)
+        out += done
+    return out
 
 
 def _valve_type_from_ports(tree: cKDTree, sensor_T_valve: np.ndarray, diameter: float) -> str:
@@ -344,17 +394,58 @@ def _merge_points(points: list[np.ndarray], radius: float, return_labels: bool =
     return [array[label == k].mean(0) for k in range(label.max() + 1)]
 
 
-def _across(a: PipeRun3D, b: PipeRun3D) -> float:
-    """The larger of the distances of each run's end nearest the other run from the other's
-    axis line."""
-    worst = 0.0
-    for line, other in ((a, b), (b, a)):
-        ends = np.array([other.p0, other.p1])
-        near = ends[np.argmin(np.linalg.norm(ends - 0.5 * (line.p0 + line.p1), axis=1))]
-        offset = near - line.p0
-        worst = max(worst, float(np.linalg.norm(offset - (offset @ line.direction)
-                                                * line.direction)))
-    return worst
+def _across(line: PipeRun3D, other: PipeRun3D) -> float:
+    """Distance of ``other``'s end nearest ``line``'s middle from ``line``'s axis line."""
+    ends = np.array([other.p0, other.p1])
+    near = ends[np.argmin(np.linalg.norm(ends - 0.5 * (line.p0 + line.p1), axis=1))]
+    offset = near - line.p0
+    return float(np.linalg.norm(offset - (offset @ line.direction) * line.direction))
+
+
+def _united(a: PipeRun3D, b: PipeRun3D) -> PipeRun3D:
+    """One run over two collinear ones: the line through their four ends (their span fixes
+    the direction far better than either piece alone), over both extents."""
+    ends = np.array([a.p0, a.p1, b.p0, b.p1])
+    point = ends.mean(0)
+    direction = np.linalg.svd(ends - point)[2][0]
+    if direction @ a.direction < 0.0:
+        direction = -direction
+    t = (ends - point) @ direction
+    return PipeRun3D(point + t.min() * direction, point + t.max() * direction,
+                     max(a.diameter_m, b.diameter_m), a.instance)
+
+
+def _along(line: PipeRun3D, stub: PipeRun3D) -> PipeRun3D:
+    """``line`` lengthened along its own axis over ``stub``'s ends."""
+    t = (np.array([line.p0, line.p1, stub.p0, stub.p1]) - line.p0) @ line.direction
+    return PipeRun3D(line.p0 + t.min() * line.direction, line.p0 + t.max() * line.direction,
+                     line.diameter_m, line.instance)
+
+
+def _lengthened(runs: list[PipeRun3D], crumbs: list[np.ndarray], cfg: StereoConfig
+                ) -> list[PipeRun3D]:
+    """Runs lengthened over the point clusters ``crumbs`` that lie on their axis (within a
+    diameter) beyond an end by at most the union distance, repeatedly (a run of crumbs)."""
+    pending = list(crumbs)
+    grown = True
+    while grown and pending:
+        grown = False
+        for k, points in enumerate(pending):
+            for i, run in enumerate(runs):
+                rel = points - run.p0
+                t = rel @ run.direction
+                off = np.linalg.norm(rel - np.outer(t, run.direction), axis=1)
+                gap = max(t.min() - run.length_m, -t.max(), 0.0)
+                if np.median(off) < run.diameter_m and gap <= cfg.union_distance_m:
+                    lo, hi = min(0.0, t.min()), max(run.length_m, t.max())
+                    runs[i] = PipeRun3D(run.p0 + lo * run.direction, run.p0 + hi * run.direction,
+                                        run.diameter_m, run.instance)
+                    del pending[k]
+                    grown = True
+                    break
+            if grown:
+                break
+    return runs
 
 
 def unite_runs(runs: list[PipeRun3D], cfg: StereoConfig) -> list[PipeRun3D]:
@@ -367,20 +458,21 @@ def unite_runs(runs: list[PipeRun3D], cfg: StereoConfig) -> list[PipeRun3D]:
         for i in range(len(runs)):
             for j in range(i + 1, len(runs)):
                 a, b = runs[i], runs[j]
-                if abs(a.direction @ b.direction) < cos_max:
+                longer, shorter = (a, b) if a.length_m >= b.length_m else (b, a)
+                # A piece not much longer than wide (a pipe cut short by matching gaps) has no
+                # direction to speak of: it joins a run whose axis runs through it.
+                stub = shorter.length_m < cfg.min_length_diameters * longer.diameter_m
+                if not stub and abs(a.direction @ b.direction) < cos_max:
                     continue
                 gap = min(np.linalg.norm(p - q) for p in (a.p0, a.p1) for q in (b.p0, b.p1))
                 if gap > cfg.union_distance_m:
                     continue
-                # Also collinear: where they meet, each one's end lies on the other's axis
-                # (within a diameter, or half the union distance for thin pipes: a short
-                # piece's direction is off by a few degrees).
-                if _across(a, b) > max(a.diameter_m, b.diameter_m, 0.5 * cfg.union_distance_m):
+                # Also collinear: where they meet, the shorter one's end lies on the longer
+                # one's axis (within a diameter, or half the union distance for thin pipes).
+                if _across(longer, shorter) > max(a.diameter_m, b.diameter_m,
+                                                  0.5 * cfg.union_distance_m):
                     continue
-                ends = np.array([a.p0, a.p1, b.p0, b.p1])
-                t = (ends - a.p0) @ a.direction
-                runs[i] = PipeRun3D(a.p0 + t.min() * a.direction, a.p0 + t.max() * a.direction,
-                                    max(a.diameter_m, b.diameter_m), a.instance)
+                runs[i] = _along(longer, shorter) if stub else _united(a, b)
                 del runs[j]
                 merged = True
                 break
@@ -401,13 +493,14 @@ def _near_runs(centre: np.ndarray, runs: list[PipeRun3D], radius: float) -> list
     return out
 
 
-def _on_a_pipe(valve: Valve3D, runs: list[PipeRun3D]) -> bool:
+def _on_a_pipe(valve: Valve3D, runs: list[PipeRun3D], cfg: StereoConfig) -> bool:
     """Whether the valve's centre lies on some run's axis line (within one diameter)
-    and by its extent (up to two diameters past an end: the run stops at the valve body)."""
+    and by its extent (past an end by up to two diameters, or the steal radius and one: the run
+    stops at the valve body, and short of the pipe points the valve took)."""
     for run in runs:
         t = (valve.centre - run.p0) @ run.direction
         off = np.linalg.norm(run.p0 + t * run.direction - valve.centre)
-        reach = 2.0 * run.diameter_m
+        reach = max(2.0, 1.0 + cfg.steal_radius_m / run.diameter_m) * run.diameter_m
         if off < run.diameter_m and -reach < t < run.length_m + reach:
             return True
     return False
@@ -440,6 +533,29 @@ def _branches(centre: np.ndarray, runs: list[PipeRun3D], cfg: StereoConfig,
     near = _near_runs(centre, runs, cfg.union_distance_m)
     return any(abs(a.direction @ b.direction) < cos_parallel
                for a, b in itertools.combinations(near, 2))
+
+
+def _on_axes(point: np.ndarray, runs: list[PipeRun3D], cfg: StereoConfig,
+             cos_parallel: float) -> np.ndarray:
+    """Where the axes of two non-parallel runs near ``point`` meet (the middle of their common
+    perpendicular, when the axes pass within a diameter of each other): a fitting's centre is
+    on the pipe axes, a skeleton point on the visible surface. ``point`` itself when no two
+    runs meet near it."""
+    best, best_shift = point, np.inf
+    for a, b in itertools.combinations(_near_runs(point, runs, cfg.union_distance_m), 2):
+        c = a.direction @ b.direction
+        if abs(c) >= cos_parallel:
+            continue
+        w = a.p0 - b.p0
+        d, e = a.direction @ w, b.direction @ w
+        on_a = a.p0 + (c * e - d) / (1.0 - c * c) * a.direction
+        on_b = b.p0 + (e - c * d) / (1.0 - c * c) * b.direction
+        meet = 0.5 * (on_a + on_b)
+        shift = np.linalg.norm(meet - point)
+        reach = max(a.diameter_m, b.diameter_m)
+        if np.linalg.norm(on_a - on_b) < reach and shift < min(best_shift, 2.0 * reach):
+            best, best_shift = meet, shift
+    return best
 
 
 def _side_contacts(runs: list[PipeRun3D], cfg: StereoConfig,
@@ -483,15 +599,20 @@ def _cut_at_joints(runs: list[PipeRun3D], joints: list[tuple[np.ndarray, float]]
     return runs
 
 
-def _classify_ends(runs, valves, elbows, tees, xyz, cfg) -> list[np.ndarray]:
+def _seen(tree: cKDTree, probe: np.ndarray, cfg: StereoConfig) -> bool:
+    """Whether the cloud (``tree`` of a grid of the grow radius: it answers this as well as
+    every point, at a fraction of the cost) holds something along the sensor's ray through
+    ``probe``, from half to one and a half times its range: the view reaches there."""
+    ray = probe / np.linalg.norm(probe)
+    depths = np.linspace(0.5, 1.5, 11) * np.linalg.norm(probe)
+    dist, _ = tree.query(ray[None] * depths[:, None])
+    return bool(np.min(dist) < 2.0 * cfg.grow_radius_m)
+
+
+def _classify_ends(runs, valves, elbows, tees, tree, cfg) -> list[np.ndarray]:
     """Label each run end (elbow, tee, valve, a real end, or cut by the view) in place;
     returns the real pipe ends."""
     pipe_ends: list[np.ndarray] = []
-    if not runs:
-        return pipe_ends
-    # Whether the cloud goes on is asked at twice the grow radius: a grid of that radius
-    # answers it as well as every point, at a fraction of the tree's cost.
-    tree = cKDTree(xyz[downsample(xyz, cfg.grow_radius_m)])
     for run in runs:
         for k, (end, outward) in enumerate(((run.p0, -run.direction), (run.p1, run.direction))):
             near = max(cfg.union_distance_m, run.diameter_m)
@@ -504,11 +625,7 @@ def _classify_ends(runs, valves, elbows, tees, xyz, cfg) -> list[np.ndarray]:
             else:
                 # The cloud goes on beyond the end (seabed seen there): the pipe really ends.
                 # Nothing beyond: the view cut it.
-                probe = end + outward * 2.0 * run.diameter_m
-                ray = probe / np.linalg.norm(probe)
-                depths = np.linspace(0.5, 1.5, 11) * np.linalg.norm(probe)
-                dist, _ = tree.query(ray[None] * depths[:, None])
-                if np.min(dist) < 2.0 * cfg.grow_radius_m:
+                if _seen(tree, end + outward * 2.0 * run.diameter_m, cfg):
                     run.ends[k] = "end"
                     pipe_ends.append(end.copy())
     return pipe_ends
@@ -531,7 +648,11 @@ def extract(
     """Run the IEA on a cloud ``xyz`` (N, 3) with per-point ``labels`` (0 / PIPE / VALVE);
     ``cylinders`` of a geometric segmentation give the pipe radii when present."""
     instances = np.full(len(xyz), -1)
-    pipes = region_grow(xyz, np.flatnonzero(labels == PIPE), cfg, cfg.min_pipe_points)
+    clusters = region_grow(xyz, np.flatnonzero(labels == PIPE), cfg, 1)
+    pipes = [m for m in clusters if len(m) >= cfg.min_pipe_points]
+    # Clusters too small for an instance (a far pipe broken up by matching gaps) can still
+    # lengthen a run they lie in line with.
+    crumbs = [m for m in clusters if cfg.min_pipe_points > len(m) >= cfg.min_pipe_points // 5]
     fitted = [_instance_cylinder(xyz[m], cylinders, cfg) for m in pipes]
     # Pieces of one segmentation cylinder (split by an occlusion or a matching gap) are one pipe.
     merged: dict[int, int] = {}
@@ -579,7 +700,8 @@ def extract(
         stolen = np.flatnonzero((instances >= 0) & (from_centre < steal))
         points = np.union1d(members, stolen)
         up = -centre / np.linalg.norm(centre)  # towards the downward-looking sensor
-        valve_type, transform, fitness, rmse = register_valve(xyz[points], up, diameter, cfg)
+        valve_type, transform, fitness, rmse = register_valve(xyz[points], up, diameter, cfg,
+                                                              xyz[members])
         if fitness < cfg.valve_min_fitness:
             continue  # dropped: its stolen points stay with their pipes
         # The registered model says where the valve is: the points on it join (its body's
@@ -604,6 +726,10 @@ def extract(
         if len(members) < cfg.min_pipe_points:
             continue
         r, e, t = pipe_runs(xyz, members, k, cfg, fitted[k])
+        if not r:
+            # Too short a piece for a skeleton chain (a pipe cut by matching gaps): its
+            # principal axis, for the union to join to the rest of its pipe.
+            r = [_principal_run(xyz[members], k, cfg, fitted[k])]
         if fitted[k] is not None:
             r = _check_runs(r, fitted[k], xyz[members], k, cfg)
             if len(r) == 1:
@@ -611,11 +737,14 @@ def extract(
         runs += r
         elbows += e
         tees += t
-    runs = unite_runs(runs, cfg)
+    # Pieces shorter than a pipe run may be (the segmentation's bound) left after the union
+    # are skeleton loops and spurs at elbows and junctions.
+    runs = [r for r in _lengthened(unite_runs(runs, cfg), [xyz[m] for m in crumbs], cfg)
+            if r.length_m >= cfg.min_length_diameters * r.diameter_m]
     # A valve sits on a pipe: one registered off every run's axis is clutter by a pipe (a
     # rock); its points go back to their pipes.
     if runs:
-        on_pipe = [_on_a_pipe(v, runs) for v in valves]
+        on_pipe = [_on_a_pipe(v, runs, cfg) for v in valves]
         for valve in itertools.compress(valves, [not on for on in on_pipe]):
             taken = valve.points[instances[valve.points] == valve.instance]
             instances[taken] = pipe_instances[taken]
@@ -629,10 +758,13 @@ def extract(
     cos_parallel = np.cos(np.radians(cfg.union_angle_deg))
     tees = _merge_points([t for t in tees if _branches(t, runs, cfg, cos_parallel)]
                          + _side_contacts(runs, cfg, cos_parallel), cfg.grow_radius_m)
+    elbows = [_on_axes(e, runs, cfg, cos_parallel) for e in elbows]
+    tees = [_on_axes(t, runs, cfg, cos_parallel) for t in tees]
     # A valve's body is no pipe (one diameter either side of its centre); a tee's socket is,
     # up to the centre, as the fittings are in seed 000's labels.
     runs = _cut_at_joints(runs, [(v.centre, 1.0) for v in valves] + [(t, 0.0) for t in tees])
-    pipe_ends = _classify_ends(runs, valves, elbows, tees, xyz, cfg)
+    pipe_ends = _classify_ends(runs, valves, elbows, tees,
+                               cKDTree(xyz[downsample(xyz, cfg.grow_radius_m)]), cfg)
     return Extraction(runs, valves, elbows, tees, pipe_ends, instances, instance_class)
 
 
@@ -657,8 +789,29 @@ def _check_runs(runs: list[PipeRun3D], cyl: Cylinder, points: np.ndarray, instan
                       2.0 * cyl.radius, instance)]
 
 
-def _instance_diameter(points: np.ndarray, cfg: StereoConfig, cyl: Cylinder | None) -> float:
+def _principal_run(points: np.ndarray, instance: int, cfg: StereoConfig,
+                   cyl: Cylinder | None) -> PipeRun3D:
+    """One run along an instance's principal axis (its cylinder's radius when it has one),
+    over its points' extent."""
+    direction = np.linalg.svd(points - points.mean(0), full_matrices=False)[2][0]
+    point, direction, diameter = _axis_of(points, direction, cfg,
+                                          None if cyl is None else cyl.radius)
+    t = (points - point) @ direction
+    return PipeRun3D(point + t.min() * direction, point + t.max() * direction, diameter,
+                     instance)
+
+
+def _instance_diameter(points: np.ndarray, cfg: StereoConfig, cyl: Cylinder | None,
+                       piece_m: float = 0.3) -> float:
+    """An instance's pipe diameter: its cylinder's, else the median of circle fits to pieces
+    ``piece_m`` long along its principal axis (one fit to a bent instance, an elbow's two
+    legs, reads the bend as width)."""
     if cyl is not None:
         return 2.0 * cyl.radius
-    direction = np.linalg.svd(points - points.mean(0), full_matrices=False)[2][0]
-    return _axis_of(points, direction, cfg)[2]
+    centred = points - points.mean(0)
+    t = centred @ np.linalg.svd(centred, full_matrices=False)[2][0]
+    pieces = max(1, int(np.ptp(t) / piece_m))
+    piece = np.minimum(((t - t.min()) / (np.ptp(t) + 1e-12) * pieces).astype(int), pieces - 1)
+    fits = [_principal_run(points[piece == k], -1, cfg, None).diameter_m
+            for k in range(pieces) if np.sum(piece == k) >= 6]
+    return float(np.median(fits)) if fits else _principal_run(points, -1, cfg, None).diameter_m

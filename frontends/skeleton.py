@@ -10,29 +10,42 @@ from scipy import ndimage
 
 from frontends.config import StereoConfig
 
+# Weights giving each pixel a code of its 8 neighbours: bit i is neighbour P(i+2) of Zhang and
+# Suen, clockwise from north (P2 north, P3 north-east, ..., P9 north-west).
+_CODE_WEIGHTS = np.array([[128, 1, 2], [64, 0, 4], [32, 16, 8]])
+
+
+def _removal_tables() -> tuple[np.ndarray, np.ndarray]:
+    """For every neighbour code, whether the first / second Zhang-Suen sub-iteration removes
+    the pixel: 2-6 neighbours, one 0 -> 1 transition round the ring, and the sub-iteration's
+    two neighbour triples not all set."""
+    bits = (np.arange(256)[:, None] >> np.arange(8)) & 1
+    count = bits.sum(1)
+    transitions = ((1 - bits) & np.roll(bits, -1, axis=1)).sum(1)
+    base = (count >= 2) & (count <= 6) & (transitions == 1)
+    p2, p4, p6, p8 = bits[:, 0], bits[:, 2], bits[:, 4], bits[:, 6]
+    first = base & ~((p2 & p4 & p6) | (p4 & p6 & p8)).astype(bool)
+    second = base & ~((p2 & p4 & p8) | (p2 & p6 & p8)).astype(bool)
+    return first, second
+
+
+_REMOVE_FIRST, _REMOVE_SECOND = _removal_tables()
+
 
 def thin(image: np.ndarray) -> np.ndarray:
-    """Zhang-Suen thinning of a boolean image to a one-pixel-wide skeleton."""
-    skeleton = np.pad(image.astype(bool), 1)
+    """Zhang-Suen thinning of a boolean image to a one-pixel-wide skeleton (each sub-iteration
+    one neighbour-code correlation and a table look-up)."""
+    skeleton = image.astype(bool)
     while True:
         changed = False
-        for first in (True, False):
-            p = skeleton
-            # Neighbours P2..P9 clockwise from north.
-            n = [np.roll(np.roll(p, dy, 0), dx, 1) for dy, dx in
-                 ((1, 0), (1, -1), (0, -1), (-1, -1), (-1, 0), (-1, 1), (0, 1), (1, 1))]
-            count = sum(x.astype(int) for x in n)
-            transitions = sum((~n[i] & n[(i + 1) % 8]).astype(int) for i in range(8))
-            if first:
-                c1, c2 = n[0] & n[2] & n[4], n[2] & n[4] & n[6]
-            else:
-                c1, c2 = n[0] & n[2] & n[6], n[0] & n[4] & n[6]
-            remove = p & (count >= 2) & (count <= 6) & (transitions == 1) & ~c1 & ~c2
+        for table in (_REMOVE_FIRST, _REMOVE_SECOND):
+            code = ndimage.correlate(skeleton.astype(np.int32), _CODE_WEIGHTS, mode="constant")
+            remove = skeleton & table[code]
             if remove.any():
-                skeleton = p & ~remove
+                skeleton = skeleton & ~remove
                 changed = True
         if not changed:
-            return skeleton[1:-1, 1:-1]
+            return skeleton
 
 
 def prune(skeleton: np.ndarray, length: int) -> np.ndarray:
@@ -76,7 +89,8 @@ def skeleton_chains(skeleton: np.ndarray, min_len: int) -> tuple[list[np.ndarray
                 if 0 <= r + dy < height and 0 <= c + dx < width and plain[r + dy, c + dx]]
 
     # Start from chain ends (<= 1 plain neighbour), then from whatever is left (loops).
-    starts = [tuple(p) for p in np.argwhere(plain) if len(plain_neighbours(*p)) <= 1]
+    count = ndimage.convolve(plain.astype(np.int32), np.ones((3, 3), np.int32), mode="constant")
+    starts = [tuple(p) for p in np.argwhere(plain & (count <= 2))]
     starts += [tuple(p) for p in np.argwhere(plain)]
     for start in starts:
         if visited[start]:

@@ -5,6 +5,16 @@ Which frames show the pipe was judged by eye from top-view renderings of the clo
 set has no labels): ``PIPE_FRAMES`` show a length of the yellow pipe, ``EDGE_FRAMES`` only a
 corner of it cut by the image border (a detection there is neither required nor wrong), and
 every other frame has no pipe.
+
+The poses in ``graph_vertices.txt`` are not camera poses: the visual SLAM that wrote the file
+(srv/stereo_slam, ``Graph::saveGraph``) writes ``camera pose * camera2odom``, the vehicle's
+(``base_link``) pose in its odometry frame. The vehicle frame is forward-right-down (COLA2,
+SPARUS II) with the downward camera's image top towards the bow; ``BASE_T_CAMERA`` holds that
+rotation. Checked on the clouds: ICP between consecutive overlapping frames converges within
+1-3 degrees of the camera motion this predicts in 12 of 18 pairs (from the camera-pose reading
+in 4), and a hand-eye solve over those 12 gives the same rotation within 3.4 degrees. The
+lever arm is not known (planar motion leaves it poorly observed) and is left at zero: it
+shifts a frame's points by at most its length times the heading change.
 """
 
 from __future__ import annotations
@@ -18,6 +28,10 @@ import numpy as np
 PIPE_FRAMES = (0, 8, 9, 10, 16, 19)
 EDGE_FRAMES = (1, 3, 17, 18)
 FRAME_COUNT = 25
+# base_T_camera: camera x (image right) = vehicle starboard, camera y (image down) = aft,
+# camera z (optical axis) = vehicle down.
+BASE_T_CAMERA = np.array([[0.0, -1.0, 0.0, 0.0], [1.0, 0.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0],
+                          [0.0, 0.0, 0.0, 1.0]])
 
 
 def uib_root(project_root: Path) -> Path:
@@ -26,8 +40,9 @@ def uib_root(project_root: Path) -> Path:
 
 
 def read_poses(path: Path) -> dict[int, np.ndarray]:
-    """``graph_vertices.txt`` (``timestamp,frame id,x,y,z,qx,qy,qz,qw``) as frame id ->
-    4x4 ``world_T_camera``."""
+    """``graph_vertices.txt`` (``timestamp,frame id,x,y,z,qx,qy,qz,qw``: ``world_T_base`` of
+    each keyframe, metres, Hamilton quaternion scalar last) as frame id -> 4x4
+    ``world_T_camera`` (``world_T_base @ BASE_T_CAMERA``)."""
     from scipy.spatial.transform import Rotation
 
     poses = {}
@@ -40,7 +55,7 @@ def read_poses(path: Path) -> dict[int, np.ndarray]:
         pose = np.eye(4)
         pose[:3, :3] = Rotation.from_quat([float(v) for v in fields[5:9]]).as_matrix()
         pose[:3, 3] = [float(v) for v in fields[2:5]]
-        poses[int(fields[1])] = pose
+        poses[int(fields[1])] = pose @ BASE_T_CAMERA
     return poses
 
 

@@ -216,3 +216,60 @@ def test_detect_stereo_cli(tmp_path):
     kinds = [o["kind"] for o in summary["observations"]]
     assert kinds.count("pipe") == 1
     assert (tmp_path / "frame.png").stat().st_size > 1000
+
+
+def _pipe_surface(rng, start, direction, length, radius=0.03, n=3000, depth=1.5):
+    """Points on the sensor-facing half of a pipe lying at ``depth`` along ``direction`` (xy)."""
+    direction = np.r_[direction, 0.0] / np.linalg.norm(direction)
+    side = np.array([-direction[1], direction[0], 0.0])
+    t, angle = rng.uniform(0, length, n), rng.uniform(-1.2, 1.2, n)
+    axis = np.r_[start, depth] + np.outer(t, direction)
+    return axis + radius * (np.outer(np.sin(angle), side) - np.outer(np.cos(angle), [0, 0, 1]))
+
+
+def test_iea_cuts_a_gentle_bend_into_two_runs():
+    """A 45-degree elbow bends less than the elbow angle over the look-ahead, yet ends two
+    straight runs: the chain is cut where it strays from its chord."""
+    rng = np.random.default_rng(10)
+    corner = np.array([0.6, 0.0])
+    second = np.array([np.cos(np.pi / 4), np.sin(np.pi / 4)])
+    xyz = np.concatenate([_pipe_surface(rng, [0.0, 0.0], [1.0, 0.0], 0.6),
+                          _pipe_surface(rng, corner, second, 0.6)])
+    extraction = extract(xyz, np.full(len(xyz), PIPE, np.uint8), CFG)
+    assert len(extraction.runs) == 2
+    angles = sorted(np.degrees(np.arctan2(abs(r.direction[1]), abs(r.direction[0])))
+                    for r in extraction.runs)
+    assert angles[0] < 4.0 and abs(angles[1] - 45.0) < 4.0
+    # The elbow where the two runs' axes meet (on the axis, not the visible top surface).
+    assert len(extraction.elbows) == 1
+    assert np.linalg.norm(extraction.elbows[0] - [*corner, 1.5]) < 0.02
+    assert all(abs(r.length_m - 0.6) < 0.03 for r in extraction.runs)
+
+
+def test_iea_unites_pieces_split_by_a_gap():
+    """A pipe broken by a matching gap is two instances, the short one too short for a skeleton
+    chain: one run over both, along the pipe."""
+    rng = np.random.default_rng(11)
+    direction = np.array([0.0, 1.0])
+    xyz = np.concatenate([_pipe_surface(rng, [0.0, 0.0], direction, 0.8, n=3000),
+                          _pipe_surface(rng, [0.0, 0.9], direction, 0.15, n=500)])
+    extraction = extract(xyz, np.full(len(xyz), PIPE, np.uint8), CFG)
+    assert len(np.unique(extraction.instances[extraction.instances >= 0])) == 2
+    assert len(extraction.runs) == 1
+    run = extraction.runs[0]
+    assert run.length_m == pytest.approx(1.05, abs=0.05)
+    assert abs(run.direction[1]) > np.cos(np.radians(2.0))
+
+
+def test_iea_lengthens_a_run_over_crumbs_in_line():
+    """Far along a sparse pipe, matching gaps leave clusters too small for an instance: they
+    still lengthen the run they lie in line with; one off its axis does not."""
+    rng = np.random.default_rng(12)
+    direction = np.array([1.0, 0.0])
+    crumbs = [_pipe_surface(rng, [0.8 + 0.08 * k, 0.0], direction, 0.03, n=30) for k in range(4)]
+    aside = _pipe_surface(rng, [0.85, 0.3], direction, 0.03, n=30)
+    xyz = np.concatenate([_pipe_surface(rng, [0.0, 0.0], direction, 0.75), *crumbs, aside])
+    extraction = extract(xyz, np.full(len(xyz), PIPE, np.uint8), CFG)
+    assert len(extraction.runs) == 1
+    assert extraction.runs[0].length_m == pytest.approx(1.07, abs=0.03)
+    assert len(np.unique(extraction.instances[extraction.instances >= 0])) == 1

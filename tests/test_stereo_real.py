@@ -80,6 +80,33 @@ def test_axes_in_the_world_frame(results):
           f"{np.round(spread.angle_to_mean_deg, 1)} deg, midpoint offsets from the common line "
           f"{np.round(spread.offset_to_line_m, 2)} m, successive frames "
           f"{np.round(spread.consecutive_angle_deg, 1)} deg")
-    # Frames 8, 9 and 10 are 2 and 7 s apart over the same stretch of pipe.
+    # Frames 8, 9 and 10 are 2 and 7 s apart over the same stretch of pipe; 8 and 9 overlap.
     short = axis_spread({k: axes[k] for k in (8, 9, 10)})
     assert max(short.consecutive_angle_deg) < 25.0
+    assert max(axis_spread({k: axes[k] for k in (8, 9)}).offset_to_line_m) < 0.1
+
+
+@pytest.mark.parametrize("pair", [(5, 6), (8, 9), (19, 20)])
+def test_poses_predict_the_camera_motion(pair):
+    """The camera motion between two overlapping frames that ``read_poses`` predicts is where
+    ICP of their clouds settles (the file's vehicle poses read as camera poses predict motions
+    33-49 cm and 2-10 degrees off the ICP answer on these pairs, and ICP fails from there)."""
+    import open3d as o3d
+    from scipy.spatial.transform import Rotation
+
+    poses = read_poses(ROOT / "graph_vertices.txt")
+    clouds = []
+    for k in pair:
+        xyz = read_cloud(ROOT / "pointclouds" / f"{k}.pcd").xyz.astype(float)
+        cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(xyz)).voxel_down_sample(0.02)
+        cloud.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=0.08, max_nn=30))
+        clouds.append(cloud)
+    predicted = np.linalg.inv(poses[pair[0]]) @ poses[pair[1]]  # camera_i_T_camera_j
+    reg = o3d.pipelines.registration
+    result = reg.registration_icp(clouds[1], clouds[0], 0.05, predicted,
+                                  reg.TransformationEstimationPointToPlane(),
+                                  reg.ICPConvergenceCriteria(max_iteration=80))
+    correction = np.linalg.inv(predicted) @ result.transformation
+    assert result.fitness > 0.6 and result.inlier_rmse < 0.02
+    assert np.degrees(Rotation.from_matrix(correction[:3, :3]).magnitude()) < 3.0
+    assert np.linalg.norm(correction[:3, 3]) < 0.15
