@@ -5,16 +5,18 @@ wall time of a whole mission (``infraslam simulate``).
     .venv/bin/python benchmarks/simulator.py --duration 60 --json  # one JSON object
     .venv/bin/python benchmarks/simulator.py --no-sensors          # navigation and oracle only
     .venv/bin/python benchmarks/simulator.py --workers 0           # render in the main process
+    .venv/bin/python benchmarks/simulator.py --previews            # with the PNGs, as the CLI
 
 Rows: ``sensor:<name>`` (ray-cast rendering, sim/sensors, in the ``sim.sensors.workers``
 processes) and ``oracle:<name>`` (ground-truth observations, sim/oracle.py, in the main
 process): frames made, seconds spent, CPU milliseconds per frame, frames per second of the
 time spent. ``navigation_s`` is the world, trajectory and navigation simulation; ``wall_s`` the
-whole run including writing the MCAP and previews; ``cpu_s`` the CPU time of the main process
-and of the sensor workers (their start included); ``realtime_factor`` vehicle seconds per wall
-second; ``mission_mb`` the size of the (zstd-chunked) MCAP written. The machine's load
-average is printed with the figures: on a shared machine wall times follow the load, CPU times
-much less.
+whole run including writing the MCAP (and the previews with ``--previews``; ``infraslam
+simulate`` draws them); ``cpu_s`` the CPU time of the main process (its MCAP writer thread
+included) and of the sensor workers (their start included); ``realtime_factor`` vehicle
+seconds per wall second; ``mission_mb`` the size of the (zstd-chunked) MCAP written. The
+machine's load average is printed with the figures: on a shared machine wall times follow the
+load, CPU times much less.
 """
 
 from __future__ import annotations
@@ -40,6 +42,9 @@ def main() -> None:
     parser.add_argument(
         "--workers", type=int, default=None, help="sensor worker processes (default: config)"
     )
+    parser.add_argument(
+        "--previews", action="store_true", help="draw the preview PNGs too (as the CLI does)"
+    )
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     args = parser.parse_args()
 
@@ -47,7 +52,7 @@ def main() -> None:
     if args.duration is not None:
         cfg.sim.duration_s = args.duration
     cfg.sim.sensors.enabled = cfg.sim.sensors.enabled and not args.no_sensors
-    cfg.sim.previews = False
+    cfg.sim.previews = args.previews
     if args.workers is not None:
         cfg.sim.sensors.workers = args.workers
     load_before = os.getloadavg()

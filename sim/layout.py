@@ -103,12 +103,29 @@ class World:
 
 def inside_pipe(run: PipeRun, p_world: np.ndarray, margin_m: float = 0.0) -> np.ndarray:
     """Whether points (N, 3) are inside the bore of ``run`` (radius minus ``margin_m``)."""
-    p = np.atleast_2d(np.asarray(p_world, dtype=float))
-    axis = run.direction_world
-    rel = p - run.p0_world
-    along = rel @ axis
-    radial = np.linalg.norm(rel - np.outer(along, axis), axis=1)
-    return (along >= 0.0) & (along <= run.length_m) & (radial < run.diameter_m / 2 - margin_m)
+    return inside_bores(
+        run.p0_world,
+        run.direction_world,
+        run.length_m,
+        run.diameter_m / 2 - margin_m,
+        np.atleast_2d(np.asarray(p_world, dtype=float)),
+    )
+
+
+def inside_bores(
+    p0_world: np.ndarray,
+    axis_world: np.ndarray,
+    length_m: np.ndarray | float,
+    radius_m: np.ndarray | float,
+    p_world: np.ndarray,
+) -> np.ndarray:
+    """Whether points are inside straight bores from ``p0_world`` along unit ``axis_world``
+    ((..., 3)), ``length_m`` long, ``radius_m`` wide ((...)), broadcast against ``p_world``
+    (..., 3): many points in one bore, or one point in many."""
+    rel = p_world - p0_world
+    along = np.einsum("...i,...i->...", rel, axis_world)
+    radial = np.linalg.norm(rel - along[..., None] * axis_world, axis=-1)
+    return (along >= 0.0) & (along <= length_m) & (radial < radius_m)
 
 
 def _make_seabed(cfg: WorldConfig, rng: np.random.Generator) -> Seabed:

@@ -18,7 +18,9 @@ planned from the ground truth first and rendered by ``sim.sensors.workers`` proc
 one simulates the oracle and writes the recording in time order; every frame draws from its
 own stream, so the recording is the same whatever the number of workers. The workers start
 as soon as the world is laid out (they build their ray-cast scenes while this process flies
-the trajectory and draws the world preview) and draw the sensor previews at the end.
+the trajectory and draws the world preview) and draw the sensor previews at the end; this
+process then only plans the frames (its sensor suite has no meshes) and, with the MCAP
+writer's thread, compresses the recording.
 """
 
 from __future__ import annotations
@@ -41,7 +43,6 @@ from sim import navigation
 from sim.faults import FrameFaults, clutter_count, spurious_objects
 from sim.layout import World, build_world, stream
 from sim.oracle import ORACLE_SENSORS, LabelledObservation, Oracle, frame_stamps
-from sim.preview import world_preview
 from sim.vehicle import GroundTruth, fly
 from slam.config import InfraslamConfig, dump_config
 from slam.mission import MissionWriter
@@ -248,7 +249,9 @@ def simulate(config: InfraslamConfig, out_dir: Path, seed: int) -> SimResult:
         )
         nav = navigation.with_altitudes(nav, sim.navigation, world.seabed, stream(seed, "altitude"))
         navigation_s = time.perf_counter() - started
-        if sim.previews:  # while the workers start
+        if sim.previews:  # while the workers start (matplotlib loads here, meanwhile too)
+            from sim.preview import world_preview
+
             previews.append(
                 world_preview(
                     world, nav.truth, nav.dead_reckoning, out_dir / "preview" / "world.png"
@@ -261,7 +264,13 @@ def simulate(config: InfraslamConfig, out_dir: Path, seed: int) -> SimResult:
         if renderer is not None:
             from sim.sensors import SensorSuite
 
-            suite = SensorSuite(world.map, world.seabed, config, stream(seed, "sensors"))
+            suite = SensorSuite(
+                world.map,
+                world.seabed,
+                config,
+                stream(seed, "sensors"),
+                meshes=renderer.in_process,
+            )
             tasks = suite.schedule(truth.trajectory.stamps_ns, truth.trajectory.poses)
             sensor_frames = renderer.frames(suite, tasks)
         message_counts = _record(mission_path, config, nav, truth, oracle, suite, sensor_frames)

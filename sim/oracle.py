@@ -36,7 +36,7 @@ from frontends.observations import (
 )
 from landmarks.types import MapPoint, NetPanel
 from sim.config import OracleConfig, OracleSensorConfig
-from sim.layout import World, inside_pipe
+from sim.layout import World, inside_bores, inside_pipe
 
 ORACLE_SENSORS = ("stereo", "sonar", "camera", "lidar")
 _VISIBILITY_STEP_M = 0.02
@@ -148,6 +148,13 @@ class Oracle:
                 for run, t in zip(self.runs, self._run_t, strict=True)
             ]
         ).reshape(-1, 3)
+        # Every bore, to tell in one go which runs the sensor is inside.
+        self._bores = (
+            np.array([run.p0_world for run in self.runs]).reshape(-1, 3),
+            np.array([run.direction_world for run in self.runs]).reshape(-1, 3),
+            np.array([run.length_m for run in self.runs]),
+            np.array([run.diameter_m / 2 for run in self.runs]),
+        )
 
     def sensor_config(self, sensor: str) -> OracleSensorConfig:
         """The oracle config of one sensor."""
@@ -255,10 +262,13 @@ class Oracle:
         visible = _fov_mask(
             cfg, self._run_samples @ sensor_T_world[:3, :3].T + sensor_T_world[:3, 3]
         )
-        for index, (run, t) in enumerate(zip(self.runs, self._run_t, strict=True)):
+        # A LiDAR sees only the bore it is in, the other sensors only pipes they are outside.
+        in_view = np.logical_or.reduceat(visible, self._run_bounds[:-1]) & (
+            inside_bores(*self._bores, origin) == (cfg.model == "lidar")
+        )
+        for index in np.flatnonzero(in_view):
+            run, t = self.runs[index], self._run_t[index]
             mask = visible[self._run_bounds[index] : self._run_bounds[index + 1]]
-            if not mask.any() or bool(inside_pipe(run, origin)[0]) != (cfg.model == "lidar"):
-                continue
             first, last = _longest_true_run(mask)
             t0, t1 = t[first], t[last]
             length = (t1 - t0) * run.length_m

@@ -12,8 +12,10 @@ expected.
 from __future__ import annotations
 
 import os
+import queue
 import shutil
 import tempfile
+import threading
 from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from functools import cache
@@ -30,6 +32,7 @@ from scipy.spatial.transform import Rotation
 from eval.trajectory import Trajectory
 
 MSG_DIR = Path(__file__).with_name("msgs")
+WRITE_QUEUE_MESSAGES = 64  # messages MissionWriter holds for its writer thread at most
 ROS1_SUFFIXES = (".bag",)
 
 
@@ -280,7 +283,10 @@ class MissionWriter:
     file under the final name. Chunk compression is MCAP's own (``CompressionMode.STORAGE``:
     each chunk zstd-compressed, messages stored plain), which rosbags and the ``mcap`` library
     read directly; simulated missions shrink to about half (label images and masks to a few
-    percent, noisy sonar images and clouds much less). Usage::
+    percent, noisy sonar images and clouds much less). The records are built and compressed
+    by a writer thread, in the order written (zstd releases the GIL: the caller goes on
+    making messages meanwhile); ``write`` serialises in the caller's thread, so a bad message
+    fails there, and an error of the writer thread is raised by the next call. Usage::
 
         with MissionWriter(out / "mission.mcap") as writer:
             writer.add_topic("/nav/odometry", "nav_msgs/msg/Odometry")
@@ -296,6 +302,11 @@ class MissionWriter:
         self._writer = Writer(self._tmp_root / "bag", version=9, storage_plugin=StoragePlugin.MCAP)
         self._writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
         self._connections: dict[str, Any] = {}
+        # Messages on their way to the writer thread: a bounded queue (simulated messages are
+        # at most about 1 MB each).
+        self._queue: queue.Queue = queue.Queue(maxsize=WRITE_QUEUE_MESSAGES)
+        self._thread: threading.Thread | None = None
+        self._error: BaseException | None = None
 
     def _parent(self) -> Path:
         self.path.parent.mkdir(parents=True, exist_ok=True)
@@ -303,12 +314,33 @@ class MissionWriter:
 
     def __enter__(self) -> MissionWriter:
         self._writer.open()
+        self._thread = threading.Thread(target=self._drain, name="mission-writer", daemon=True)
+        self._thread.start()
         return self
+
+    def _drain(self) -> None:
+        """The writer thread: write queued messages until the ``None`` that ends them; after
+        an error only take them off the queue (the caller raises it)."""
+        while (item := self._queue.get()) is not None:
+            if self._error is None:
+                try:
+                    self._writer.write(*item)
+                except BaseException as error:  # re-raised in the caller's thread
+                    self._error = error
+            self._queue.task_done()
+        self._queue.task_done()
+
+    def _raise_writer_error(self) -> None:
+        if self._error is not None:
+            raise MissionError(f"{self.path}: writing failed: {self._error}") from self._error
 
     def add_topic(self, topic: str, msgtype: str) -> None:
         """Declare a topic (once) before writing to it."""
         if topic in self._connections:
             return
+        # rosbags writes the channel record into the open chunk: after the messages queued.
+        self._queue.join()
+        self._raise_writer_error()
         self._connections[topic] = self._writer.add_connection(
             topic, msgtype, typestore=self.typestore
         )
@@ -323,17 +355,30 @@ class MissionWriter:
         """Serialize and write one message at log time ``stamp_ns``."""
         connection = self._connection(topic)
         data = self.typestore.serialize_cdr(message, connection.msgtype)
-        self._writer.write(connection, int(stamp_ns), data)
+        self._put(connection, stamp_ns, data)
 
     def write_cdr(self, topic: str, stamp_ns: int, data: bytes) -> None:
         """Write one message already serialised as CDR with ``typestore(2)`` (e.g. in a
         worker process) at log time ``stamp_ns``."""
-        self._writer.write(self._connection(topic), int(stamp_ns), data)
+        self._put(self._connection(topic), stamp_ns, data)
 
-    def __exit__(self, exc_type: object, *exc: object) -> None:
+    def _put(self, connection: Any, stamp_ns: int, data: bytes | memoryview) -> None:
+        self._raise_writer_error()
+        if self._thread is None:
+            raise MissionError(f"{self.path}: write inside ``with MissionWriter(...)`` only")
+        self._queue.put((connection, int(stamp_ns), data))
+
+    def __exit__(self, exc_type: object, exc: object, *_: object) -> None:
         try:
+            if self._thread is not None:
+                if exc_type is not None and self._error is None:
+                    self._error = exc  # the file is dropped: the thread skips what is queued
+                self._queue.put(None)
+                self._thread.join()
+                self._thread = None
             self._writer.close()
             if exc_type is None:
+                self._raise_writer_error()
                 written = sorted((self._tmp_root / "bag").glob("*.mcap"))
                 if len(written) != 1:
                     raise MissionError(

@@ -23,7 +23,7 @@ from sim.faults import (
 from sim.layout import build_world, stream
 from sim.mission import simulate
 from slam.config import InfraslamConfig
-from slam.mission import Mission, stamp_to_ns
+from slam.mission import Mission, MissionError, MissionWriter, stamp_to_ns, typestore
 
 SHORT_S = 20.0
 
@@ -138,6 +138,27 @@ def test_sensor_suite_messages_are_written_when_enabled(tmp_path):
     parallel_messages = _sensor_messages(result.mission_path)
     assert len(parallel_messages) == 2 + 2 * 3  # stereo at 0 s, sonar at 0, 0.2 and 0.4 s
     assert parallel_messages == _sensor_messages(single.mission_path)
+
+
+def test_mission_writer_keeps_order_across_its_thread_and_reports_its_failures(tmp_path):
+    """MissionWriter builds and compresses records in a thread: messages stay in the order
+    written (a topic declared midway included), and a failure in that thread is raised."""
+    string = typestore().types["std_msgs/msg/String"]
+    path = tmp_path / "m.mcap"
+    with MissionWriter(path) as writer:
+        writer.add_topic("/a", "std_msgs/msg/String")
+        for k in range(300):
+            writer.write("/a", k, string(data=f"a{k}" * 2000))  # several chunks
+        writer.add_topic("/b", "std_msgs/msg/String")
+        writer.write("/b", 300, string(data="b"))
+    with path.open("rb") as handle:
+        read = [(c.topic, m.log_time) for _, c, m in make_reader(handle).iter_messages()]
+    assert read == [("/a", k) for k in range(300)] + [("/b", 300)]
+    broken = tmp_path / "broken.mcap"
+    with pytest.raises(MissionError, match="writing failed"), MissionWriter(broken) as writer:
+        writer.add_topic("/a", "std_msgs/msg/String")
+        writer.write_cdr("/a", 0, 12345)  # not bytes: rosbags fails in the writer thread
+    assert not broken.exists()
 
 
 # ------------------------------------------------------------------------------ faults

@@ -368,3 +368,83 @@ def test_a_frame_does_not_depend_on_the_frames_rendered_before_it(layout):
     # ... and another seed gives other noise.
     reseeded = SensorSuite(layout.map, layout.seabed, cfg, np.random.default_rng(4))
     assert reseeded.frame(tasks[1]).records != forward[1].records
+
+
+def test_the_plan_skips_exactly_the_frames_that_would_render_nothing(layout):
+    """Crossing the sewer mouth: the LiDAR renders only inside, the stereo and sonar only
+    outside. The plan (``schedule``) leaves out the others, keeps every frame's index, and a
+    suite without meshes (the mission's own, when workers render) plans the same frames."""
+    cfg = _config("stereo", "sonar", "lidar")
+    run = next(r for r in layout.map.pipe_runs if r.id.startswith("sewer"))
+    along = np.linspace(-2.0, 2.0, 41)  # 1 s at 10 Hz, from 2 m outside to 2 m inside
+    yaw = np.arctan2(run.direction_world[1], run.direction_world[0])
+    poses = np.stack([_pose(*(run.p0_world + a * run.direction_world), yaw=yaw) for a in along])
+    stamps = np.arange(len(poses)) * 100_000_000
+    full = SensorSuite(layout.map, layout.seabed, cfg, np.random.default_rng(2))
+    plan = full.schedule(stamps, poses)
+    planner = SensorSuite(layout.map, layout.seabed, cfg, np.random.default_rng(2), meshes=False)
+    assert planner.world.scene.empty
+    assert [(t.stamp_ns, t.slot, t.index) for t in planner.schedule(stamps, poses)] == [
+        (t.stamp_ns, t.slot, t.index) for t in plan
+    ]
+    planned = {(t.slot, t.index) for t in plan}
+    assert {slot for slot, _ in planned} == {0, 1, 2}
+    # Every due frame, planned or not: a frame left out renders nothing; the LiDAR (which
+    # sees the wall wherever it is inside) renders every frame planned.
+    check = SensorSuite(layout.map, layout.seabed, cfg, np.random.default_rng(2))
+    for slot, (name, period_s) in enumerate((("stereo", 1.0), ("sonar", 0.2), ("lidar", 0.1))):
+        rate = round(period_s / 0.1)
+        for index, pose in enumerate(poses[::rate]):
+            task = plan[0]._replace(
+                stamp_ns=index * rate * 10**8, slot=slot, index=index, world_T_body=pose
+            )
+            rendered = check.frame(task).rendered
+            if (slot, index) not in planned:
+                assert not rendered, (name, index)
+            elif name == "lidar":
+                assert rendered, (name, index)
+
+
+def test_the_camera_renders_only_where_it_sees_a_net_panel(layout):
+    cfg = _config("camera")
+    suite = SensorSuite(layout.map, layout.seabed, cfg, np.random.default_rng(1))
+    camera = suite._slots[0].sensor
+    panel = layout.map.planes[0]
+    normal = np.asarray(panel.normal_world)
+    # Facing the panel from 1 m and 6 m (beyond max_range_m), and turned away from it.
+    base_T_camera = cfg.rig.base_T("camera")
+    poses = []
+    for distance, turn in ((1.0, 0.0), (6.0, 0.0), (1.0, np.pi)):
+        centre = np.asarray(panel.center_world) - distance * normal
+        yaw = np.arctan2(normal[1], normal[0]) + turn
+        poses.append(_pose(*(centre - base_T_camera[:3, 3]), yaw=yaw))
+    world_T_camera = np.stack(poses) @ base_T_camera
+    seen = camera.sees_its_world(world_T_camera)
+    assert seen.tolist() == [True, False, False]
+    assert [camera.render(p, 0) is not None for p in world_T_camera] == seen.tolist()
+
+
+def test_camera_twine_stands_out_against_the_daylit_seabed_behind_the_net(layout):
+    """Looking down through the lower part of the panel, the seabed fills the background: the
+    dark twine must stay visible against it (daylight lights the seabed, as seed 003's light
+    background), and the seabed must fade towards the water colour with range."""
+    cfg = _config("camera")
+    suite = SensorSuite(layout.map, layout.seabed, cfg, np.random.default_rng(5))
+    panel = layout.map.planes[0]
+    centre = np.asarray(panel.center_world)
+    bottom = centre[2] - panel.size_m[1] / 2
+    pitch = np.radians(25.0)  # nose down: FLU pitch about +y
+    tilt = np.array(
+        [[np.cos(pitch), 0.0, np.sin(pitch)], [0.0, 1.0, 0.0], [-np.sin(pitch), 0.0, np.cos(pitch)]]
+    )
+    world_T_body = _pose(centre[0], centre[1] - 1.2, bottom + 1.5, np.pi / 2)
+    world_T_body[:3, :3] = world_T_body[:3, :3] @ tilt
+    messages = _by_topic(suite.render(world_T_body, 0))
+    image = image_to_array(messages[cfg.mission.topics.camera_image]).astype(float)
+    mask = image_to_array(messages["/sim/labels/camera"])
+    lower = np.zeros(mask.shape, bool)
+    lower[300:] = True  # below the horizon: the seabed behind the net
+    luminance = image.mean(axis=2)
+    twine = luminance[lower & (mask == LabelClass.NET)].mean()
+    behind = luminance[lower & (mask == LabelClass.NONE)].mean()
+    assert twine < behind - 12, (twine, behind)

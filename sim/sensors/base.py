@@ -49,6 +49,12 @@ class SimSensor(ABC):
         """The ``(topic, msgtype)`` pairs this sensor writes."""
 
     @abstractmethod
+    def sees_its_world(self, world_T_sensor: np.ndarray) -> np.ndarray:
+        """Mask of the poses ``world_T_sensor`` (N, 4, 4) from which this sensor sees the part
+        of the world it works in (``render`` returns None from the others); from the ground
+        truth only, so the mission plan skips those frames without a scene."""
+
+    @abstractmethod
     def render(self, world_T_sensor: np.ndarray, stamp_ns: int) -> Rendered | None:
         """The frame seen from ``world_T_sensor`` (4x4), or None where the sensor sees nothing
         of its world."""

@@ -5,9 +5,11 @@ passing through the twine; the twine itself, one to two pixels wide at working r
 per pixel from the same geometry as the net mesh (``world_net.twine_coverage``), anti-aliased,
 which one ray per pixel cannot do (it breaks the twines into dashes). The image is formed as
 in ``sim.sensors.optics``: the lamp lights the dark twine against the bright open water
-behind the net (daylight from above, so the background brightens upwards),
-red fades first with range, the water adds haze, the lamp's cone and the lens vignette light
-the frame unevenly; then optical blur and sensor noise.
+behind the net (daylight from above, so the background brightens upwards) and against the
+seabed, which daylight lights too (``daylight_irradiance``: seed 003's dark net on a light
+background); red fades first with range, the haze tends to the open water's colour (far
+seabed fades into it), the lamp's cone and the lens vignette light the frame unevenly; then
+optical blur and sensor noise.
 
 Messages: ``sensor_msgs/Image`` rgb8 on ``cfg.mission.topics.camera_image`` and its
 ``sensor_msgs/CameraInfo`` (plumb_bob, no distortion) on ``camera_info``, frame ``camera``
@@ -29,10 +31,16 @@ from sim.sensors.appearance import surface_colour
 from sim.sensors.base import IMAGE, Rendered, SimSensor
 from sim.sensors.config import CameraConfig, WaterOpticsConfig
 from sim.sensors.labels import LABEL_TOPIC_PREFIX, LabelClass
-from sim.sensors.optics import lit_radiance, to_srgb8, veil
+from sim.sensors.optics import Daylight, lit_radiance, to_srgb8, veil
 from sim.sensors.vectors import rotate
 from sim.sensors.world import SimWorld
-from sim.sensors.world_net import hole_tables, panel_frame, panel_holes, twine_coverage
+from sim.sensors.world_net import (
+    billowed,
+    hole_tables,
+    panel_frame,
+    panel_holes,
+    twine_coverage,
+)
 from slam.mission import array_to_image, header, typestore
 
 CAMERA_INFO = "sensor_msgs/msg/CameraInfo"
@@ -103,29 +111,32 @@ class CameraSensor(SimSensor):
             (f"{LABEL_TOPIC_PREFIX}/camera_holes", STRING),
         ]
 
-    def _panel_in_view(self, world_T_sensor: np.ndarray) -> bool:
-        origin, axis = world_T_sensor[:3, 3], world_T_sensor[:3, 2]
+    def sees_its_world(self, world_T_sensor: np.ndarray) -> np.ndarray:
+        """Where the optical axis meets a net panel (within ``PANEL_MARGIN_M`` of its edge)
+        less than ``max_range_m`` ahead."""
+        origin, axis = world_T_sensor[:, :3, 3], world_T_sensor[:, :3, 2]
+        seen = np.zeros(len(world_T_sensor), bool)
         for panel in self.world.gt_map.planes:
             if panel.size_m is None:
                 continue
             centre, u, v, n = panel_frame(panel)
-            along = float(axis @ n)
-            if abs(along) < 1e-6:
-                continue
-            t = float((centre - origin) @ n) / along
-            q = origin + t * axis - centre
-            if (
-                0.0 < t < self.cfg.max_range_m
-                and abs(q @ u) < panel.size_m[0] / 2 + PANEL_MARGIN_M
-                and abs(q @ v) < panel.size_m[1] / 2 + PANEL_MARGIN_M
-            ):
-                return True
-        return False
+            along = axis @ n
+            facing = np.abs(along) >= 1e-6
+            t = np.divide((centre - origin) @ n, along, out=np.zeros_like(along), where=facing)
+            q = origin + t[:, None] * axis - centre
+            seen |= (
+                facing
+                & (t > 0.0)
+                & (t < self.cfg.max_range_m)
+                & (np.abs(q @ u) < panel.size_m[0] / 2 + PANEL_MARGIN_M)
+                & (np.abs(q @ v) < panel.size_m[1] / 2 + PANEL_MARGIN_M)
+            )
+        return seen
 
     def render(self, world_T_sensor: np.ndarray, stamp_ns: int) -> Rendered | None:
         """One frame, only when a net panel is in front within ``max_range_m``."""
         cfg = self.cfg
-        if not self._panel_in_view(world_T_sensor):
+        if not self.sees_its_world(world_T_sensor[None])[0]:
             return None
         rotation, origin = world_T_sensor[:3, :3], world_T_sensor[:3, 3]
         directions_world = rotate(self.rays, rotation.astype(np.float32))
@@ -208,8 +219,10 @@ class CameraSensor(SimSensor):
         t = self._coarse(t_net)
         t = np.where(np.isfinite(t), t, self.cfg.max_range_m)
         p_sensor = self.coarse_rays * t[:, None]
-        normal = rotation.T @ panel_frame(panel)[3]
-        normal = normal if normal[2] < 0.0 else -normal  # facing the camera
+        normal_world = panel_frame(panel)[3]
+        normal = rotation.T @ normal_world
+        if normal[2] > 0.0:  # facing the camera
+            normal, normal_world = -normal, -normal_world
         albedo = surface_colour(
             rotate(p_sensor, rotation) + origin, np.full(len(t), LabelClass.NET)
         )
@@ -219,8 +232,27 @@ class CameraSensor(SimSensor):
             np.broadcast_to(normal, p_sensor.shape),
             np.asarray(self.cfg.lamp_position_m),
             self.water,
+            self._daylight(
+                np.full(len(t), normal_world[2]), rotate(self.coarse_rays, rotation)[:, 2]
+            ),
         )
         return self._upsample(radiance)
+
+    def _open_water(self, skyward: np.ndarray) -> np.ndarray:
+        """Radiance (N, 3) of open water along rays whose world direction has the vertical
+        component ``skyward`` (N,): the veil colour brightened by daylight, more upwards."""
+        return (
+            veil(np.full(len(skyward), np.inf), self.water)
+            * (DAYLIGHT_GAIN * (0.55 + 0.45 * skyward))[:, None]
+        )
+
+    def _daylight(self, normal_up: np.ndarray, skyward: np.ndarray) -> Daylight:
+        """Daylight at surfaces whose normal (facing the camera) has the vertical component
+        ``normal_up`` (N,), seen along rays with the vertical component ``skyward`` (N,): a
+        level surface gets the full ``daylight_irradiance``, a vertical one half (the sky
+        above it), an overhang none."""
+        irradiance = self.cfg.daylight_irradiance * (0.5 + 0.5 * np.asarray(normal_up))
+        return Daylight(irradiance, self._open_water(skyward))
 
     def _background(self, world_T_sensor: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Radiance (N, 3) and depth (N,) of everything but the net twine: ray-cast on a
@@ -252,23 +284,23 @@ class CameraSensor(SimSensor):
             rotate(hits.normals[hit], rotation.T),
             np.asarray(cfg.lamp_position_m),
             self.water,
+            self._daylight(hits.normals[hit, 2], directions[hit, 2]),
         )
         miss = np.flatnonzero(~hits.hit)
-        skyward = directions[miss, 2]
-        linear[miss] = (
-            veil(np.full(len(miss), np.inf), self.water)
-            * (DAYLIGHT_GAIN * (0.55 + 0.45 * skyward))[:, None]
-        )
+        linear[miss] = self._open_water(directions[miss, 2])
         return self._upsample(linear), self._upsample(t, cv2.INTER_NEAREST)
 
     def _hole_boxes(self, world_T_sensor: np.ndarray) -> list[dict[str, Any]]:
-        """Pixel boxes of the holes whose centre is in front of the camera and in the image."""
+        """Pixel boxes of the holes whose centre is in front of the camera and in the image
+        (the outline where the billowed net puts it; ``p_camera`` is the map's centre, on the
+        panel's plane)."""
         sensor_T_world = np.linalg.inv(world_T_sensor)
         boxes: list[dict[str, Any]] = []
         for panel in self.world.gt_map.planes:
-            _, u, v, _ = panel_frame(panel)
+            if panel.size_m is None:
+                continue
             for index, hole_centre, radius in panel_holes(self.world.gt_map, panel):
-                box = self._project_outline(sensor_T_world, hole_centre, radius, u, v)
+                box = self._project_outline(sensor_T_world, panel, hole_centre, radius)
                 if box is None:
                     continue
                 p_camera = sensor_T_world[:3, :3] @ hole_centre + sensor_T_world[:3, 3]
@@ -284,17 +316,15 @@ class CameraSensor(SimSensor):
         return boxes
 
     def _project_outline(
-        self,
-        sensor_T_world: np.ndarray,
-        centre: np.ndarray,
-        radius: float,
-        u: np.ndarray,
-        v: np.ndarray,
+        self, sensor_T_world: np.ndarray, panel: Any, centre: np.ndarray, radius: float
     ) -> list[float] | None:
-        """Pixel box of a hole outline; None unless its centre is in front and in the image."""
+        """Pixel box of a hole outline on the billowed net; None unless its centre is in
+        front and in the image."""
+        _, u, v, _ = panel_frame(panel)
         angle = np.linspace(0.0, 2.0 * np.pi, HOLE_OUTLINE_POINTS, endpoint=False)
         outline = centre + radius * (np.cos(angle)[:, None] * u + np.sin(angle)[:, None] * v)
-        points = np.vstack([centre, outline]) @ sensor_T_world[:3, :3].T + sensor_T_world[:3, 3]
+        on_net = billowed(panel, np.vstack([centre, outline]), self.layout.net.deformation_m)
+        points = on_net @ sensor_T_world[:3, :3].T + sensor_T_world[:3, 3]
         if np.any(points[:, 2] <= 0.05):
             return None
         pixels = points[:, :2] / points[:, 2:] * self.focal_px + self.K[:2, 2]

@@ -167,6 +167,13 @@ class CameraConfig(_Section):
     lamp_position_m: tuple[float, float, float] = Field(
         (0.0, -0.2, 0.0), description="vehicle lamp in the camera optical frame, m (above the lens)"
     )
+    daylight_irradiance: float = Field(
+        0.4,
+        ge=0.0,
+        description="daylight from above on a level surface at the net's depth, relative to the "
+        "lamp's irradiance 1.5 m ahead on its axis (the net pens are shallow: a daylit seabed "
+        "behind the dark twine, as seed 003's light background)",
+    )
     blur_px: float = Field(0.8, ge=0.0, description="optical blur sigma, pixels")
     vignetting: float = Field(
         0.45, ge=0.0, le=1.0, description="light fall-off at the image corners (uneven lighting)"

@@ -62,7 +62,8 @@ def _context() -> multiprocessing.context.BaseContext:
     if "forkserver" not in multiprocessing.get_all_start_methods():
         return multiprocessing.get_context("spawn")
     context = multiprocessing.get_context("forkserver")
-    context.set_forkserver_preload(["sim.sensors.suite", "sim.sensors.previews"])
+    # open3d first: the scene module loads it only when a mesh is added.
+    context.set_forkserver_preload(["open3d", "sim.sensors.suite", "sim.sensors.previews"])
     # Each worker is one of about as many processes as cores: thread pools of its own (BLAS,
     # OpenMP, OpenCV) only spin against the other workers (``sim.sensors.vectors``; OpenCV's
     # filters and resizes cost the sonar and the camera about a third more). The libraries
@@ -112,6 +113,12 @@ class FrameRenderer:
             self._starter.start()
             self._pool = pool
 
+    @property
+    def in_process(self) -> bool:
+        """Whether frames are rendered in the caller's process (with the caller's suite, which
+        then needs its meshes)."""
+        return self._pool is None
+
     def __enter__(self) -> FrameRenderer:
         return self
 
@@ -123,7 +130,7 @@ class FrameRenderer:
     def frames(self, suite: SensorSuite, tasks: Sequence[FrameTask]) -> Iterator[SensorFrame]:
         """The frames of ``tasks`` (from ``suite.schedule``) in order, each accounted in
         ``suite`` (statistics, previews)."""
-        if self._pool is None or len(tasks) < 2:
+        if self._pool is None:
             for task in tasks:
                 yield suite.absorb(suite.frame(task))
             return

@@ -39,7 +39,8 @@ Topics (each message has the header stamp and frame of the sensor message it lab
   twine covers more than a quarter of the pixel, 12 inside a hole's outline, 0 elsewhere) and
   ``/sim/labels/camera_holes``: ``std_msgs/String`` JSON ``{"holes": [{"id", "instance",
   "box": [u_min, v_min, u_max, v_max], "diameter_m", "p_camera": [x, y, z]}]}`` (pixel boxes
-  of holes whose centre is in the image and in front of the camera).
+  of holes whose centre is in the image and in front of the camera, around the outline on the
+  billowed net as drawn; ``p_camera`` is the map's hole centre, on the panel's plane).
 """
 
 from __future__ import annotations

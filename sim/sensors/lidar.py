@@ -52,10 +52,14 @@ class LidarSensor(SimSensor):
         """The scan and its labels."""
         return [(self.topic, POINTCLOUD2), (f"{LABEL_TOPIC_PREFIX}/lidar", POINTCLOUD2)]
 
+    def sees_its_world(self, world_T_sensor: np.ndarray) -> np.ndarray:
+        """Inside the sewer (the in-pipe world)."""
+        return self.world.inside_sewer(world_T_sensor[:, :3, 3])
+
     def render(self, world_T_sensor: np.ndarray, stamp_ns: int) -> Rendered | None:
         """One sweep, only inside the sewer (the in-pipe world)."""
         cfg = self.cfg
-        if not self.world.inside_sewer(world_T_sensor[:3, 3]):
+        if not self.sees_its_world(world_T_sensor[None])[0]:
             return None
         rotation = world_T_sensor[:3, :3]
         directions_world = rotate(self.directions, rotation)

@@ -3,10 +3,15 @@
 A vehicle lamp lights the scene; light reaching the camera is attenuated per channel along
 the lamp-to-surface and surface-to-camera paths (``exp(-c d)``, red first), and the water
 between adds veiling light (backscatter, ``B (1 - exp(-c d))``): the haze that turns distant
-objects blue-green (Jaffe-McGlamery model, single scattering, no forward blur term).
+objects blue-green (Jaffe-McGlamery model, single scattering, no forward blur term). In
+daylit water (the camera at the net) daylight from above also lights every surface, and the
+haze along a ray tends to the open water's own radiance in that direction: far surfaces fade
+into the water behind them instead of into a dark veil.
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -16,16 +21,29 @@ LAMP_REFERENCE_M = 1.5  # the lamp gives unit irradiance at this distance on its
 LAMP_CONE_EXPONENT = 2.0  # cos^k fall-off away from the lamp axis (uneven lighting)
 
 
+@dataclass
+class Daylight:
+    """Ambient daylight at ``N`` surface points: the irradiance (N,) it gives each (relative
+    to the lamp's at ``LAMP_REFERENCE_M`` on its axis) and the open-water radiance (N, 3) seen
+    along the ray to each, which the haze in front of it tends to with range."""
+
+    irradiance: np.ndarray
+    water_rgb: np.ndarray
+
+
 def lit_radiance(
     albedo: np.ndarray,
     p_sensor: np.ndarray,
     normals_sensor: np.ndarray,
     lamp_sensor: np.ndarray,
     water: WaterOpticsConfig,
+    daylight: Daylight | None = None,
 ) -> np.ndarray:
     """Linear RGB radiance (N, 3) at the camera of surface points ``p_sensor`` (N, 3, optical
     frame, camera at the origin looking along +z) with unit ``normals_sensor`` facing the
-    camera, lit by a lamp at ``lamp_sensor`` (3,) pointing along +z."""
+    camera, lit by a lamp at ``lamp_sensor`` (3,) pointing along +z, and by ``daylight``
+    when given (otherwise the lamp is the only light and the haze is the backscatter of
+    ``water``)."""
     # Computed as (3, N) columns: numpy runs (N, 3) arrays broadcast against (N, 1) or (3,)
     # three elements at a time, several times slower.
     p = np.asarray(p_sensor).T
@@ -39,8 +57,13 @@ def lit_radiance(
     irradiance = cone * cos_in * (LAMP_REFERENCE_M / lamp_dist) ** 2
     radiance = np.exp(-_attenuation(water) * (lamp_dist + cam_dist))  # transmitted
     radiance *= irradiance
+    if daylight is not None:  # daylight reaches the surface from above, then the camera
+        radiance += np.exp(-_attenuation(water) * cam_dist) * daylight.irradiance
     radiance *= np.asarray(albedo).T
-    radiance += _veil(cam_dist, water)
+    if daylight is None:
+        radiance += _veil(cam_dist, water)
+    else:
+        radiance -= np.expm1(-_attenuation(water) * cam_dist) * np.asarray(daylight.water_rgb).T
     return np.ascontiguousarray(radiance.T)
 
 

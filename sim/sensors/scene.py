@@ -2,15 +2,16 @@
 
 Every mesh added carries a semantic class and an instance id (see ``sim.sensors.labels``) per
 triangle, so a hit's ``(geometry id, primitive id)`` resolves to its label in one vectorised
-lookup. The scene is built once per world and then only queried, in batches.
+lookup. The scene is built once per world and then only queried, in batches. open3d is loaded
+by the first mesh added: a scene left empty (the mission's planning world) never loads it.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
-import open3d as o3d
 
 from sim.sensors.labels import LabelClass
 from sim.sensors.meshes import Mesh
@@ -36,7 +37,7 @@ class LabelledScene:
     """Meshes with per-triangle labels, ray-cast with Embree (``threads`` 0 = all cores)."""
 
     def __init__(self, threads: int = 0) -> None:
-        self._scene = o3d.t.geometry.RaycastingScene()
+        self._scene: Any = None  # the open3d RaycastingScene, made by the first ``add``
         self._labels: list[np.ndarray] = []
         self._instances: list[np.ndarray] = []
         self._offsets = np.zeros(1, dtype=np.int64)
@@ -52,6 +53,10 @@ class LabelledScene:
         instance: int | np.ndarray = 0,
     ) -> None:
         """Add ``mesh``; ``label`` and ``instance`` are one value or one per triangle."""
+        import open3d as o3d
+
+        if self._scene is None:
+            self._scene = o3d.t.geometry.RaycastingScene()
         n = mesh.n_triangles
         geometry_id = self._scene.add_triangles(
             o3d.core.Tensor(mesh.vertices.astype(np.float32)),
@@ -83,6 +88,8 @@ class LabelledScene:
             return RayHits(
                 np.full(n, np.inf), nan, nan, np.zeros(n, np.uint8), np.zeros(n, np.uint32)
             )
+        import open3d as o3d
+
         rays = o3d.core.Tensor(np.concatenate([origins, directions], axis=1))
         result = self._scene.cast_rays(rays, nthreads=self._threads)
         t = result["t_hit"].numpy()
@@ -126,6 +133,8 @@ class LabelledScene:
         rays = np.empty((len(points), 6), np.float32)
         np.add(start, step, out=rays[:, :3].T)
         np.subtract(span, 2.0 * step, out=rays[:, 3:].T)
+        import open3d as o3d
+
         result = self._scene.test_occlusions(
             o3d.core.Tensor(rays), tnear=0.0, tfar=1.0, nthreads=self._threads
         )

@@ -121,10 +121,14 @@ class SonarSensor(SimSensor):
             -1, 3
         )
 
+    def sees_its_world(self, world_T_sensor: np.ndarray) -> np.ndarray:
+        """Outside the sewer, where the sonar is not used."""
+        return ~self.world.inside_sewer(world_T_sensor[:, :3, 3])
+
     def render(self, world_T_sensor: np.ndarray, stamp_ns: int) -> Rendered | None:
         """One ping (none inside the sewer, where the sonar is not used)."""
         cfg = self.cfg
-        if self.world.inside_sewer(world_T_sensor[:3, 3]):
+        if not self.sees_its_world(world_T_sensor[None])[0]:
             return None
         directions_sensor = self._ray_directions()
         rotation = world_T_sensor[:3, :3]

@@ -81,10 +81,14 @@ class StereoSensor(SimSensor):
         )
         return np.where(fraction <= 0.0, np.inf, self._pattern_sorted[index])
 
+    def sees_its_world(self, world_T_sensor: np.ndarray) -> np.ndarray:
+        """Outside the sewer (the seabed, pipes and nets)."""
+        return ~self.world.inside_sewer(world_T_sensor[:, :3, 3])
+
     def render(self, world_T_sensor: np.ndarray, stamp_ns: int) -> Rendered | None:
         """One cloud, or None when fewer than ``min_points`` pixels match."""
         cfg = self.cfg
-        if self.world.inside_sewer(world_T_sensor[:3, 3]):
+        if not self.sees_its_world(world_T_sensor[None])[0]:
             return None
         rotation, origin = world_T_sensor[:3, :3], world_T_sensor[:3, 3]
         hits = self.world.scene.cast(origin, rotate(self.unit_rays, rotation))

@@ -37,7 +37,7 @@ from sim.sensors.labels import LABEL_TOPIC_PREFIX
 from sim.sensors.lidar import LidarSensor
 from sim.sensors.sonar import SonarSensor
 from sim.sensors.stereo import StereoSensor
-from sim.sensors.world import build_world
+from sim.sensors.world import build_world, unmeshed_world
 from slam.config import InfraslamConfig
 
 FAULTS_KEY = 1  # frame k's faults are drawn from its sensor's stream at key (k, FAULTS_KEY)
@@ -106,8 +106,16 @@ class SensorSuite:
     """Stereo, sonar, LiDAR and camera over one ray-cast world built from the ground truth."""
 
     def __init__(
-        self, gt_map: LandmarkMap, seabed: Seabed, cfg: InfraslamConfig, rng: np.random.Generator
+        self,
+        gt_map: LandmarkMap,
+        seabed: Seabed,
+        cfg: InfraslamConfig,
+        rng: np.random.Generator,
+        meshes: bool = True,
     ) -> None:
+        """``meshes`` False: a suite that plans frames, names topics, keeps statistics and
+        previews but cannot render (its world has no meshes), for a caller whose frames other
+        processes render with a full suite of the same inputs."""
         sensors_cfg = cfg.sim.sensors
         self.labels = sensors_cfg.labels
         self.faults = cfg.sim.faults
@@ -116,8 +124,17 @@ class SensorSuite:
         if not sensors_cfg.enabled:
             return
         world_rng, stereo_rng, sonar_rng, lidar_rng, camera_rng = rng.spawn(5)
-        self.world = build_world(
-            gt_map, seabed, cfg.sim.world, sensors_cfg.world, world_rng, sensors_cfg.raycast_threads
+        self.world = (
+            build_world(
+                gt_map,
+                seabed,
+                cfg.sim.world,
+                sensors_cfg.world,
+                world_rng,
+                sensors_cfg.raycast_threads,
+            )
+            if meshes
+            else unmeshed_world(gt_map)
         )
         topics = cfg.mission.topics
         candidates: list[tuple[str, SimSensor]] = []
@@ -219,15 +236,23 @@ class SensorSuite:
         return messages
 
     def schedule(self, stamps_ns: np.ndarray, world_T_body: np.ndarray) -> list[FrameTask]:
-        """Every frame due along a trajectory (stamps (N,), poses (N, 4, 4)), in time order
-        (sensors in suite order at equal stamps)."""
-        tasks = []
+        """Every frame due along a trajectory (stamps (N,), poses (N, 4, 4)) from where its
+        sensor sees its world, in time order (sensors in suite order at equal stamps). The
+        frames skipped (a LiDAR outside the sewer, a camera away from the nets) keep their
+        indices, so the others are the same frames as when every due frame is rendered."""
+        due = []
         for stamp, pose in zip(np.asarray(stamps_ns).tolist(), world_T_body, strict=True):
             for index, slot in enumerate(self._slots):
                 frame = self._due(slot, stamp)
                 if frame is not None:
-                    tasks.append(FrameTask(stamp, index, frame, pose))
-        return tasks
+                    due.append(FrameTask(stamp, index, frame, pose))
+        seen = np.zeros(len(due), bool)
+        for index, slot in enumerate(self._slots):
+            rows = [row for row, task in enumerate(due) if task.slot == index]
+            if rows:
+                world_T_sensor = np.stack([due[row].world_T_body for row in rows])
+                seen[rows] = slot.sensor.sees_its_world(world_T_sensor @ slot.base_T_sensor)
+        return [task for task, keep in zip(due, seen, strict=True) if keep]
 
     def frame(self, task: FrameTask) -> SensorFrame:
         """Render a planned frame and make it ready for the recording: frame faults (drop,

@@ -33,9 +33,24 @@ class SimWorld:
     gt_map: LandmarkMap
     sewer_runs: list[int]  # indices into gt_map.pipe_runs
 
-    def inside_sewer(self, p_world: np.ndarray) -> bool:
-        """Whether a point is inside the bore of a sewer run."""
-        return any(bool(inside_pipe(self.gt_map.pipe_runs[i], p_world)[0]) for i in self.sewer_runs)
+    def inside_sewer(self, p_world: np.ndarray) -> np.ndarray:
+        """Mask of the points (N, 3) inside the bore of a sewer run."""
+        p_world = np.atleast_2d(p_world)
+        inside = np.zeros(len(p_world), bool)
+        for i in self.sewer_runs:
+            inside |= inside_pipe(self.gt_map.pipe_runs[i], p_world)
+        return inside
+
+
+def sewer_run_indices(gt_map: LandmarkMap) -> list[int]:
+    """The indices of the sewer runs among ``gt_map.pipe_runs``."""
+    return [i for i, r in enumerate(gt_map.pipe_runs) if r.id.startswith(SEWER_PREFIX)]
+
+
+def unmeshed_world(gt_map: LandmarkMap) -> SimWorld:
+    """The world without its meshes (an empty scene): enough to plan the frames of a mission
+    (where each sensor sees its world) when other processes render them."""
+    return SimWorld(LabelledScene(), gt_map, sewer_run_indices(gt_map))
 
 
 def _layout_bounds(gt_map: LandmarkMap) -> tuple[np.ndarray, np.ndarray]:
@@ -89,7 +104,7 @@ def build_world(
     scene = LabelledScene(threads)
     low, high = _layout_bounds(gt_map)
     margin = mesh_cfg.seabed_margin_m
-    sewer_runs = [i for i, r in enumerate(gt_map.pipe_runs) if r.id.startswith(SEWER_PREFIX)]
+    sewer_runs = sewer_run_indices(gt_map)
     bedded = [
         (gt_map.pipe_runs[i], outer_radius(gt_map.pipe_runs[i], layout, mesh_cfg))
         for i in sewer_runs

@@ -45,6 +45,15 @@ def billow(s: np.ndarray, t: np.ndarray, amplitude: float) -> np.ndarray:
     return amplitude * (0.75 * bulge + 0.25 * ripple)
 
 
+def billowed(panel: NetPanel, p_world: np.ndarray, amplitude: float) -> np.ndarray:
+    """Points (N, 3) of the panel's plane moved onto its billowed surface (as the mesh and
+    :func:`twine_coverage` draw it)."""
+    width, height = map(float, panel.size_m)
+    centre, u, v, n = panel_frame(panel)
+    rel = np.asarray(p_world, float) - centre
+    return p_world + billow(rel @ u / width + 0.5, rel @ v / height + 0.5, amplitude)[:, None] * n
+
+
 def net_panel_mesh(
     panel: NetPanel,
     holes: list[tuple[int, np.ndarray, float]],
