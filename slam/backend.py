@@ -140,8 +140,11 @@ class Backend:
         self._absolute: dict[type, AbsoluteMeasurement] = {}
         self._absolute_done: dict[type, int] = {}  # measurement type -> last keyframe given one
         self._pose_cov: dict[int, np.ndarray] = {}
-        self._last_pose_cov: dict[int, np.ndarray] = {}  # track id -> pose covariance last seen
-        self._relative_cache: dict[tuple[int, int], np.ndarray] = {}
+        # track id -> (keyframe, pose covariance) of its last sighting
+        self._last_pose_cov: dict[int, tuple[int, np.ndarray]] = {}
+        # track id -> (frame, pose covariance gained since the track was last seen); an entry
+        # lives until the track is seen again, which changes what it is relative to.
+        self._relative_cache: dict[int, tuple[int, np.ndarray]] = {}
         self._run_samples: dict[int, list[tuple[int, np.ndarray, FactorRecord]]] = {}
         self._loops: list[_LoopCandidate] = []
         self._touched: set[int] = set()
@@ -275,8 +278,12 @@ class Backend:
         self._observations = [
             o for o in self._observations if until_ns is not None and o.stamp_ns > until_ns
         ]
+        attached: tuple | None = None
         for observation in sorted(ready, key=lambda o: o.stamp_ns):
-            keyframe, kf_T_body, delta_cov = self.keyframer.attach(observation.stamp_ns)
+            # A sensor frame gives several observations at one stamp: interpolate DR once.
+            if attached is None or attached[0] != observation.stamp_ns:
+                attached = (observation.stamp_ns, *self.keyframer.attach(observation.stamp_ns))
+            _, keyframe, kf_T_body, delta_cov = attached
             item = self._attach(observation, keyframe.index, kf_T_body, delta_cov)
             self.stats["observations"] += 1
             forced = self._forced.pop(id(observation), None)
@@ -356,20 +363,24 @@ class Backend:
 
     def _relative_pose_cov(self, track: Track, frame: int) -> np.ndarray:
         """Pose covariance gained between the track's last sighting and ``frame`` (cached)."""
-        cache_key = (track.id, frame)
-        cached = self._relative_cache.get(cache_key)
-        if cached is None:
-            now = self._pose_covariance(frame)
-            then = self._last_pose_cov.get(track.id)
-            cached = now if then is None else _psd(now - then)
-            if len(self._relative_cache) > 10_000:
-                self._relative_cache.clear()
-            self._relative_cache[cache_key] = cached
-        return cached
+        cached = self._relative_cache.get(track.id)
+        if cached is not None and cached[0] == frame:
+            return cached[1]
+        now = self._pose_covariance(frame)
+        then = self._last_pose_cov.get(track.id)
+        if then is None:
+            relative = now
+        elif then[0] == frame:  # seen in this very keyframe: no drift since
+            relative = np.zeros((6, 6))
+        else:
+            relative = _psd(now - then[1])
+        self._relative_cache[track.id] = (frame, relative)
+        return relative
 
     def _seen(self, track: Track, item: _Item) -> None:
         track.seen(item.frame)
-        self._last_pose_cov[track.id] = self._pose_covariance(item.frame)
+        self._last_pose_cov[track.id] = (item.frame, self._pose_covariance(item.frame))
+        self._relative_cache.pop(track.id, None)
         self._touched.add(track.id)
 
     def _route(self, track: Track, item: _Item, offset: np.ndarray | None, cov: np.ndarray) -> None:

@@ -9,7 +9,7 @@ from backend_scene import POINT_SIGMA_M, Scene, make_scene
 
 from eval.metrics import evaluate
 from frontends.observations import Odometry, PointKind, PointObservation
-from slam.backend import Backend, BackendResult
+from slam.backend import Backend, BackendResult, _Item
 from slam.backend_config import BackendConfig, KeyframeConfig
 from slam.keyframes import Keyframer
 
@@ -177,3 +177,25 @@ def test_keyframer_thresholds_and_attachment() -> None:
     assert keyframe.stamp_ns == 4 * 10**9
     np.testing.assert_allclose(kf_T_body[0, 3], -0.15, atol=1e-9)
     np.testing.assert_allclose(delta_cov, made[0].covariance * 0.125, rtol=1e-6, atol=1e-12)
+
+
+def test_drift_since_a_track_was_seen_restarts_when_it_is_seen_again(scene: Scene) -> None:
+    """A track seen twice in one keyframe: the second observation gets no drift, not the
+    drift since the sighting before (which the first observation of the keyframe cached)."""
+    backend = Backend(BackendConfig(), lambda frame: np.eye(4), world_T_body0=scene.truth.poses[0])
+    for increment in scene.odometry[:60]:
+        backend.add_odometry(increment)
+    first, last = 1, backend.keyframer.last.index
+    observation = PointObservation(0, "base_link", PointKind.VALVE, np.zeros(3), np.eye(3))
+    track = backend.associator.new_point(PointKind.VALVE, np.zeros(3), np.eye(3), first)
+    backend._seen(track, _Item(first, observation, np.zeros(3), np.eye(3)))
+    drift = backend._relative_pose_cov(track, last)
+    assert np.trace(drift[3:, 3:]) > 1e-4  # DR drifted between the two keyframes
+    backend._seen(track, _Item(last, observation, np.zeros(3), np.eye(3)))
+    np.testing.assert_array_equal(backend._relative_pose_cov(track, last), np.zeros((6, 6)))
+    # A later keyframe's drift is measured from the new sighting.
+    for increment in scene.odometry[60:80]:
+        backend.add_odometry(increment)
+    later = backend._relative_pose_cov(track, backend.keyframer.last.index)
+    now = backend._pose_covariance(backend.keyframer.last.index)
+    assert np.trace(later) < np.trace(now - backend._pose_covariance(first))
