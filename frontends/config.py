@@ -106,6 +106,11 @@ class StereoConfig(BaseModel):
     refine_hypotheses: int = Field(
         8, ge=1, description="best-supported pair hypotheses refined and tested per frame"
     )
+    patch_seeds: int = Field(
+        4, ge=1,
+        description="local patches (2.5 largest pipe radii across) of a pipe-coloured region or a "
+        "network pipe instance fitted as cylinders of their own",
+    )
     max_side_height: float = Field(
         0.0,
         description="median height of the surface beside a pipe (1.3-2.5 radii off its axis, "
@@ -124,6 +129,11 @@ class StereoConfig(BaseModel):
     )
     max_valve_extent_m: float = Field(
         0.6, gt=0.0, description="largest extent of one valve cluster, m"
+    )
+    fitting_radii: float = Field(
+        1.3, gt=1.0,
+        description="elbow and tee sockets (pipe in seed 000's labels) reach this many pipe radii "
+        "from the axis and as far past a run's end (simulated sockets: 1.24)",
     )
     # Information Extraction Algorithm (seed 000 code defaults).
     grow_radius_m: float = Field(0.04, gt=0.0, description="instance region-growing radius, m")
@@ -269,6 +279,18 @@ class SonarConfig(BaseModel):
         description="a segment's RMS distance to its line must stay under this fraction of the "
         "RANSAC half width (returns spread evenly over the corridor give 0.58: clutter; pipe "
         "echoes gather along the axis, 0.2-0.35 in simulated pings)",
+    )
+    shadow_min_depth: float = Field(
+        0.25,
+        description="a segment's acoustic shadow must be at least this deep: (seabed - shadow) "
+        "/ (seabed - water) in intensity, medians over its beams (simulated pipes: 0.3-0.7; a "
+        "net panel's lower edge or the seabed's first return: -0.2-0.2)",
+    )
+    shadow_min_contrast: float = Field(
+        0.03,
+        ge=0.0,
+        description="the shadow test applies only where the seabed stands this far above the "
+        "water level, fraction of full scale (a dimmer seabed shows no shadow)",
     )
     max_segments: int = Field(2, ge=1, description="pipe segments per image (2: one branch)")
     sample_spacing_m: float = Field(0.25, gt=0.0, description="axis sample spacing, m")

@@ -6,13 +6,18 @@ geometry alone, so a colour shift between data sets can cost hypotheses but neve
 - Hypotheses: (a) pairs of nearby points whose normals cross (the classic point + normal
   cylinder sample, good where normals are clean, e.g. simulated or laser clouds);
   (b) regions whose chromaticity stands out from the frame's own colour distribution (a painted
-  pipe on rock; stereo normals on a 6 cm pipe are too noisy for (a)).
+  pipe on rock; stereo normals on a 6 cm pipe are too noisy for (a)), whole and in local
+  patches (a region holding a tee, an elbow or a valve is no one cylinder). Pair hypotheses
+  are ranked by support, one per axis.
 - Acceptance: a least-squares cylinder whose radius is in the physical range of pipes, whose
   shell holds points along a continuous length of several diameters, whose visible arc is wide
   enough, and whose inside is empty (a pipe is solid; a rock surface cut by a cylinder is not).
 
 Valves are compact clusters attached to an accepted pipe that stand out of its shell towards
-the sensor (body, stem and handle are wider than the pipe).
+the sensor (body, stem and handle are wider than the pipe), unless a wider accepted pipe
+explains them (its socket where a thin branch joins it). Fittings (the sensor-facing half of a
+socket a little wider than the pipe, along a run and just past its ends) are pipe, as in seed
+000's labels.
 
 Labels: 0 background, 1 pipe, 2 valve (the classes of seed 000).
 """
@@ -308,11 +313,15 @@ def height_above_ground(xyz: np.ndarray, cfg: StereoConfig) -> np.ndarray:
     ij -= ij.min(0)
     shape = tuple(ij.max(0) + 1)
     flat = ij[:, 0] * shape[1] + ij[:, 1]
-    order = np.argsort(flat)
-    depth = np.full(shape[0] * shape[1], np.nan)
+    # Per-cell medians at once: points sorted by cell, then depth; the middle one (the mean of
+    # the middle two) of each cell's run.
+    order = np.lexsort((xyz[:, 2], flat))
+    z_sorted = xyz[order, 2]
     starts = np.flatnonzero(np.r_[True, np.diff(flat[order]) > 0])
-    cells = flat[order][starts]
-    depth[cells] = [np.median(z) for z in np.split(xyz[order, 2], starts[1:])]
+    counts = np.diff(np.r_[starts, len(order)])
+    depth = np.full(shape[0] * shape[1], np.nan)
+    depth[flat[order][starts]] = 0.5 * (z_sorted[starts + (counts - 1) // 2]
+                                        + z_sorted[starts + counts // 2])
     grid = depth.reshape(shape)
     # Empty cells take the frame's median so the window median stays defined.
     ground = ndimage.median_filter(np.where(np.isnan(grid), np.nanmedian(grid), grid),
@@ -380,6 +389,26 @@ def _pair_hypotheses(
     return list(zip(centre[good], direction[good], r[good].tolist(), strict=True))
 
 
+def patches(xyz: np.ndarray, tree: cKDTree, members: np.ndarray, rng: np.random.Generator,
+            cfg: StereoConfig) -> list[np.ndarray]:
+    """Up to ``cfg.patch_seeds`` local pieces (index arrays) of the points ``members`` of
+    ``xyz`` (``tree`` its KD-tree): the members within 2.5 of the largest pipe radii of a
+    randomly drawn member each, pieces short enough to be straight pipe."""
+    radius = 2.5 * cfg.pipe_radius_range_m[1]
+    picks = members[rng.choice(len(members), min(cfg.patch_seeds, len(members)), replace=False)]
+    return [np.intersect1d(tree.query_ball_point(centre, radius), members)
+            for centre in xyz[picks]]
+
+
+def _same_axis(a: tuple, b: tuple) -> bool:
+    """Whether two cylinder hypotheses (point, direction, radius) share an axis: parallel
+    within 10 degrees, each point within the larger radius of the other's axis line."""
+    if abs(a[1] @ b[1]) < np.cos(np.radians(10.0)):
+        return False
+    rel = a[0] - b[0]
+    return bool(np.linalg.norm(rel - (rel @ b[1]) * b[1]) < max(a[2], b[2]))
+
+
 def find_pipes(xyz: np.ndarray, rgb: np.ndarray | None, cfg: StereoConfig) -> list[Cylinder]:
     """Accepted pipe cylinders in a cloud: every hypothesis refined and tested, then the best
     supported first, skipping any whose points an accepted one mostly holds already."""
@@ -395,6 +424,12 @@ def find_pipes(xyz: np.ndarray, rgb: np.ndarray | None, cfg: StereoConfig) -> li
             salient[region] = True
             seeds.append((region, None))
     fitter = _CylinderFitter(pts, estimate_normals(pts, cfg.normal_knn), salient, cfg)
+    if rgb is not None and cfg.use_colour_hypotheses:
+        # A region of pipe colour can hold a tee, an elbow or a valve, which no one cylinder
+        # fits: local patches of it can be straight pipe.
+        tree = cKDTree(pts)
+        for region in [r for r, _ in seeds]:
+            seeds += [(local, None) for local in patches(pts, tree, region, rng, cfg)]
     raised = [i for region in _raised_regions(pts, cfg) for i in region]
     hypotheses = _pair_hypotheses(fitter, rng, cfg.pair_hypotheses, np.asarray(raised, int))
     if hypotheses:
@@ -402,9 +437,15 @@ def find_pipes(xyz: np.ndarray, rgb: np.ndarray | None, cfg: StereoConfig) -> li
         sub = rng.choice(len(pts), max(len(pts) // 8, 1), replace=False)
         coarse = _CylinderFitter(pts[sub], fitter.normals[sub], salient[sub], cfg)
         support = coarse.support(hypotheses)
-        for h in np.argsort(support)[::-1][: cfg.refine_hypotheses]:
-            if support[h] * 8 < cfg.min_pipe_points:
+        chosen: list[tuple] = []
+        for h in np.argsort(support)[::-1]:
+            if support[h] * 8 < cfg.min_pipe_points or len(chosen) == cfg.refine_hypotheses:
                 break
+            # The best-supported hypotheses are mostly the widest pipe again and again: one
+            # per axis, so that thinner pipes get their turn.
+            if any(_same_axis(hypotheses[h], other) for other in chosen):
+                continue
+            chosen.append(hypotheses[h])
             members = fitter.run_members(*hypotheses[h])
             if members is not None:
                 seeds.append((members, hypotheses[h]))
@@ -429,35 +470,89 @@ def find_pipes(xyz: np.ndarray, rgb: np.ndarray | None, cfg: StereoConfig) -> li
     return accepted
 
 
-def segment_geometric(cloud: Cloud, cfg: StereoConfig) -> Segmentation:
-    """Label every point of ``cloud`` as background, pipe or valve (see the module docstring)."""
-    xyz = cloud.xyz
+def label_shells(xyz: np.ndarray, cylinders: list[Cylinder], cfg: StereoConfig) -> np.ndarray:
+    """Labels (N,) uint8: PIPE on the shell of any of the ``cylinders`` over its run, else
+    BACKGROUND."""
     labels = np.zeros(len(xyz), np.uint8)
-    cylinders = find_pipes(xyz, cloud.rgb, cfg)
     tol = shell_tolerance(xyz, cfg)
-    valve_candidates = []
     for cyl in cylinders:
         dist, t = cyl.axis_distance(xyz)
         along = (t >= cyl.t_range[0]) & (t <= cyl.t_range[1])
         labels[along & (np.abs(dist - cyl.radius) < tol)] = PIPE
+    return labels
+
+
+def _tall(points: np.ndarray, cyl: Cylinder, cfg: StereoConfig) -> bool:
+    """Whether ``points`` reach a valve's height above the axis of ``cyl`` (stem and handle
+    stand well above its body; fittings, i.e. elbow and tee sockets and end flanges, are only
+    a little wider than the pipe)."""
+    return ((points - cyl.point) @ cyl.toward_sensor()).max() > (
+        cfg.valve_min_height_radii * cyl.radius)
+
+
+def _fitting_of(points: np.ndarray, cyl: Cylinder, cfg: StereoConfig) -> bool:
+    """Whether ``points`` lie within a valve's reach of the run of ``cyl`` without standing a
+    valve's height above it: a wider pipe's socket where a thinner one joins it at a tee, or
+    the wider pipe itself, rises above the thin pipe as a valve would."""
+    dist, t = cyl.axis_distance(points.mean(0)[None])
+    reach = cfg.valve_reach_radii * cyl.radius
+    near = dist[0] < reach and cyl.t_range[0] - reach <= t[0] <= cyl.t_range[1] + reach
+    return near and not _tall(points, cyl, cfg)
+
+
+def valve_regions(xyz: np.ndarray, labels: np.ndarray, cylinders: list[Cylinder],
+                  cfg: StereoConfig) -> list[np.ndarray]:
+    """Clusters (point indices) of the BACKGROUND points of ``labels`` that are valves on the
+    ``cylinders``: compact, standing well above a pipe's top (towards the sensor) and centred
+    over its axis. A point joins one valve at most."""
+    tol = shell_tolerance(xyz, cfg)
+    free = labels == BACKGROUND
+    regions = []
+    for cyl in cylinders:
+        dist, t = cyl.axis_distance(xyz)
         # Valve candidates: above the pipe's top (towards the sensor, square to the axis) and
         # within a valve's reach of the axis; valve bodies, stems and handles all are.
         reach = cfg.valve_reach_radii * cyl.radius
         near_run = (t >= cyl.t_range[0] - reach) & (t <= cyl.t_range[1] + reach)
         up = cyl.toward_sensor()
         height = (xyz - cyl.point) @ up
-        valve_candidates.append((cyl, up, near_run & (height > cyl.radius + tol) & (dist < reach)))
-    for cyl, up, attached in valve_candidates:
-        candidates = np.flatnonzero(attached & (labels == BACKGROUND))
+        attached = near_run & (height > cyl.radius + tol) & (dist < reach)
+        candidates = np.flatnonzero(attached & free)
         for region in _components(xyz, candidates, cfg.grow_radius_m, cfg.min_valve_points):
             # A valve sits on the pipe: its centre is over the axis. A rock beside the pipe
             # rising above it is off to one side.
             offset = xyz[region].mean(0) - cyl.point
             lateral = abs(offset @ _cross(cyl.direction, up))
-            # A valve's stem and handle stand well above its body; fittings (elbow and tee
-            # sockets, end flanges) are only a little wider than the pipe.
-            tall = ((xyz[region] - cyl.point) @ up).max() > cfg.valve_min_height_radii * cyl.radius
             compact = np.ptp(xyz[region], axis=0).max() < cfg.max_valve_extent_m
-            if lateral < cyl.radius and tall and compact:
-                labels[region] = VALVE
+            if lateral < cyl.radius and compact and _tall(xyz[region], cyl, cfg) and not any(
+                    _fitting_of(xyz[region], other, cfg) for other in cylinders
+                    if other.radius > cyl.radius):
+                regions.append(region)
+                free[region] = False
+    return regions
+
+
+def segment_geometric(cloud: Cloud, cfg: StereoConfig) -> Segmentation:
+    """Label every point of ``cloud`` as background, pipe or valve (see the module docstring)."""
+    cylinders = find_pipes(cloud.xyz, cloud.rgb, cfg)
+    labels = label_shells(cloud.xyz, cylinders, cfg)
+    for region in valve_regions(cloud.xyz, labels, cylinders, cfg):
+        labels[region] = VALVE
+    labels[fitting_points(cloud.xyz, labels, cylinders, cfg)] = PIPE
     return Segmentation(labels, cylinders)
+
+
+def fitting_points(xyz: np.ndarray, labels: np.ndarray, cylinders: list[Cylinder],
+                   cfg: StereoConfig) -> np.ndarray:
+    """Indices of the BACKGROUND points of ``labels`` on the fittings of the ``cylinders``:
+    the sensor-facing half of a socket up to ``fitting_radii`` pipe radii from an axis, along
+    the run and as far past its ends. Elbow and tee sockets are wider than the pipe, off its
+    shell; seed 000 labels them pipe, and without them an L or a T falls apart into runs."""
+    tol = shell_tolerance(xyz, cfg)
+    found = np.zeros(len(xyz), bool)
+    for cyl in cylinders:
+        dist, t = cyl.axis_distance(xyz)
+        reach = cfg.fitting_radii * cyl.radius
+        along = (t >= cyl.t_range[0] - reach) & (t <= cyl.t_range[1] + reach)
+        found |= along & (dist < reach + tol) & ((xyz - cyl.point) @ cyl.toward_sensor() > 0.0)
+    return np.flatnonzero(found & (labels == BACKGROUND))

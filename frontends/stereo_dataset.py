@@ -116,7 +116,9 @@ def _world_config(rng: np.random.Generator, test: bool):
     world.seabed.rock_radius_m = (0.04, float(rng.uniform(0.15, 0.45)))
     world.seabed.rock_clearance_m = float(rng.uniform(0.0, 0.4))
     stereo = sensors.stereo
-    stereo.disparity_noise_px = float(rng.uniform(0.2, 0.45) if test else rng.uniform(0.08, 0.35))
+    # Training spans a wider noise range than any split is tested on (randomisation); the
+    # test split stays shifted towards the noisy end.
+    stereo.disparity_noise_px = float(rng.uniform(0.2, 0.45) if test else rng.uniform(0.05, 0.5))
     stereo.pixel_stride = int(rng.integers(3, 6))
     stereo.low_texture_failure = float(rng.uniform(0.1, 0.6))
     stereo.failure_blob_m = float(rng.uniform(0.03, 0.1))
@@ -183,7 +185,7 @@ def _appearance(xyz, rgb, labels, flat: bool, rng: np.random.Generator, test: bo
     grey = rng.uniform(0.0, 0.7)
     rgb = np.clip((1 - grey) * rgb + grey * rgb.mean(1, keepdims=True), 0.0, 1.0)
     # Range jitter along the ray (matching noise beyond the rig model).
-    sigma = rng.uniform(0.0, 0.006 if not test else 0.01)
+    sigma = rng.uniform(0.0, 0.012 if not test else 0.01)
     xyz = xyz * (1.0 + sigma * rng.normal(size=(len(xyz), 1)) / np.maximum(xyz[:, 2:3], 0.3))
     keep = np.ones(len(xyz), bool)
     for _ in range(int(rng.integers(0, 6))):

@@ -125,14 +125,29 @@ def propagate(xyz: np.ndarray, labels: np.ndarray, targets: np.ndarray,
 
 def confirm_with_geometry(xyz: np.ndarray, rgb: np.ndarray | None, labels: np.ndarray,
                           cfg: StereoConfig) -> Segmentation:
-    """The network's labels kept where the geometry agrees (the ``both`` mode): a pipe
-    instance stays when cylinders that pass the geometric segmentation's tests
+    """The network's labels checked by the geometry (the ``both`` mode).
+
+    Pipes: a pipe instance stays when cylinders that pass the geometric segmentation's tests
     (``_CylinderFitter.accept``) fit most of the patches around a few of its points (a patch,
-    not the whole instance: an instance with an elbow or a tee is no one cylinder); a valve
-    stays when a confirmed pipe passes within reach of it. The cylinders that fitted are
-    returned for the IEA's radii and axes."""
+    not the whole instance: an instance with an elbow or a tee is no one cylinder), or when
+    the shells of those that fit hold most of its points.
+    Valves, against the confirmed cylinders as ``segmentation.valve_regions`` judges them: a
+    network valve cluster standing out of a confirmed pipe stays; one that does not but lies
+    within ``valve_pipe_search_m`` of a confirmed pipe is pipe (the network calls fittings and
+    wide pipes seen close valves); any other is background. Clusters standing out of a
+    confirmed pipe as valves do become valve (the network often calls a valve body pipe).
+    The cylinders that fitted are returned for the IEA's radii and axes."""
     from frontends.iea import region_grow
-    from frontends.segmentation import PIPE, VALVE, _colour_regions, _CylinderFitter, downsample
+    from frontends.segmentation import (
+        PIPE,
+        VALVE,
+        _colour_regions,
+        _CylinderFitter,
+        downsample,
+        label_shells,
+        patches,
+        valve_regions,
+    )
 
     labels = labels.copy()
     keep = downsample(xyz, cfg.seg_voxel_m)
@@ -145,27 +160,36 @@ def confirm_with_geometry(xyz: np.ndarray, rgb: np.ndarray | None, labels: np.nd
     fitter = _CylinderFitter(pts, estimate_normals(pts, cfg.normal_knn), salient, cfg)
     tree = cKDTree(pts)
     rng = np.random.default_rng(cfg.seed)
-    patch = 2.5 * cfg.pipe_radius_range_m[1]
     cylinders, confirmed = [], np.zeros(len(pts), bool)
     for members in region_grow(pts, np.flatnonzero(sub_labels == PIPE), cfg, 1):
-        picks = members[rng.choice(len(members), min(4, len(members)), replace=False)]
+        pieces = patches(pts, tree, members, rng, cfg)
         fits = []
-        for centre in pts[picks]:
-            local = np.intersect1d(tree.query_ball_point(centre, patch), members)
+        for local in pieces:
             cylinder = fitter.refine(local) if len(local) >= cfg.min_pipe_points else None
             if cylinder is not None and fitter.accept(cylinder) is not None:
                 fits.append(cylinder)
-        if 2 * len(fits) >= len(picks):
+        # Most patches fit, or the cylinders that fitted explain most of the instance (the
+        # network's pipe can hold a valve or a fitting, whose patches no cylinder fits).
+        if 2 * len(fits) >= len(pieces) or (fits and 2 * np.sum(
+                label_shells(pts[members], fits, cfg) == PIPE) >= len(members)):
             confirmed[members] = True
             cylinders += fits
     # Labels back to every point from its voxel's representative.
     _, nearest = tree.query(xyz)
-    pipe_points = labels == PIPE
-    labels[pipe_points & ~confirmed[nearest]] = 0
-    valve_points = np.flatnonzero(labels == VALVE)
-    if len(valve_points):
-        dist = np.full(len(valve_points), np.inf)
-        if confirmed.any():
-            dist, _ = cKDTree(pts[confirmed]).query(xyz[valve_points])
-        labels[valve_points[dist > cfg.valve_pipe_search_m]] = 0
+    labels[(labels == PIPE) & ~confirmed[nearest]] = 0
+    shells = label_shells(xyz, cylinders, cfg)
+    valve = labels == VALVE
+    labels[valve] = 0
+    standing = np.zeros(len(xyz), bool)
+    for region in valve_regions(xyz, shells, cylinders, cfg):
+        standing[region] = True
+    pipe_near = np.full(len(xyz), np.inf)
+    if confirmed.any() and valve.any():
+        pipe_near[valve], _ = cKDTree(pts[confirmed]).query(xyz[valve])
+    for members in region_grow(xyz, np.flatnonzero(valve), cfg, 1):
+        if standing[members].any():
+            labels[members] = VALVE
+        elif np.min(pipe_near[members]) <= cfg.valve_pipe_search_m:
+            labels[members] = PIPE
+    labels[standing] = VALVE
     return Segmentation(labels, cylinders)

@@ -8,9 +8,11 @@ are kept). Differences, and why: the clouds come from the simulator with domain 
 ``learned_points`` subsample of a whole cloud at inference (seed 000 cuts 1 m blocks of 128
 points), so one pass covers a frame, and trains on crops of 2048 of those points (half of them
 around a pipe or valve); the loss weighs pipe and valve points up (they are 5 % and 1 % of a
-cloud); a cosine learning-rate decay. Each cloud is cropped three times and the features and
+cloud); a cosine learning-rate decay. Each cloud is cropped twice and the features and
 graphs computed once; batches rotate them about the optical axis and now and then drop the
-colour. Everything is drawn from the seed, on one thread, so the run repeats.
+colour. Everything is drawn from the seed, on one thread, so the run repeats: 576 clouds
+of 24 worlds (1152 crops), 2800 steps of 4 crops, about 45 min on one thread of a busy
+2-core machine (validation 2mF1 0.949 at step 2600 for seed 0).
 """
 
 from __future__ import annotations
@@ -33,8 +35,8 @@ from frontends.stereo_learned import (
     subsample,
 )
 
-TRAIN_WORLDS, PER_WORLD, VALIDATION_WORLDS = 16, 30, 2
-VIEWS = 3  # crops of every training cloud
+TRAIN_WORLDS, PER_WORLD, VALIDATION_WORLDS = 24, 24, 2
+VIEWS = 2  # crops of every training cloud
 CROP = 2048  # points of a training crop
 WIDTH = 48
 CLASS_WEIGHTS = (1.0, 1.5, 2.5)  # background, pipe, valve
@@ -112,7 +114,7 @@ def validate(model, data: dict[str, np.ndarray]) -> float:
 
 
 def fit(train: dict[str, np.ndarray], valid: dict[str, np.ndarray], steps: int, batch: int,
-        seed: int, check_every: int = 100):
+        seed: int, check_every: int = 200):
     """Train from the seed; returns the model at its best validation 2mF1 and the log."""
     import torch
     from torch import nn
@@ -150,7 +152,7 @@ def fit(train: dict[str, np.ndarray], valid: dict[str, np.ndarray], steps: int, 
     return model.eval(), log
 
 
-def train_stereo(seed: int = 0, out: Path | None = None, steps: int = 1200,
+def train_stereo(seed: int = 0, out: Path | None = None, steps: int = 2800,
                  batch: int = 4) -> Path:
     """Simulate the training and validation clouds, train, write the weights (the shipped
     ``frontends/models/stereo_edgeconv.pt`` unless ``out``); returns the path."""

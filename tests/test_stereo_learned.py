@@ -107,16 +107,42 @@ def test_training_keeps_the_best_validated_weights(heldout):
     assert np.isclose(validate(model, data), max(entry[2] for entry in log))
 
 
-def test_geometry_drops_a_flat_patch_called_pipe():
-    rng = np.random.default_rng(3)
-    # A flat seabed 1.6 m down and a 6 cm pipe on it along x.
+def _pipe_scene(rng, valve_points: int = 0):
+    """A flat seabed 1.6 m down (20000 points), a 6 cm pipe on it along x (4000), and with
+    ``valve_points`` a valve on the pipe at x = 0: a box 8 cm wide standing 9 cm above the
+    pipe's axis (body, stem and lever). Returns the points and their true labels."""
     xy = rng.uniform([-0.8, -0.6], [0.8, 0.6], (20000, 2))
     ground = np.c_[xy, np.full(len(xy), 1.6)]
     t, angle = rng.uniform(-0.6, 0.6, 4000), rng.uniform(np.pi, 2 * np.pi, 4000)
     pipe = np.c_[t, 0.3 + 0.03 * np.cos(angle), 1.57 + 0.03 * np.sin(angle)]
-    xyz = np.concatenate([ground, pipe]) + rng.normal(0, 0.001, (24000, 3))
-    labels = np.zeros(len(xyz), np.uint8)
-    labels[20000:] = PIPE
+    keep = np.abs(pipe[:, 0]) > 0.05 if valve_points else np.ones(len(pipe), bool)
+    valve = rng.uniform([-0.04, 0.26, 1.48], [0.04, 0.34, 1.54], (valve_points, 3))
+    xyz = np.concatenate([ground, pipe[keep], valve]) + rng.normal(0, 0.001, (
+        len(ground) + keep.sum() + valve_points, 3))
+    labels = np.r_[np.zeros(len(ground)), np.full(keep.sum(), PIPE),
+                   np.full(valve_points, VALVE)].astype(np.uint8)
+    return xyz, labels
+
+
+def test_geometry_relabels_the_networks_valves():
+    rng = np.random.default_rng(5)
+    xyz, truth = _pipe_scene(rng, valve_points=600)
+    # The network calls the valve pipe and a stretch of plain pipe valve.
+    labels = np.where(truth == VALVE, PIPE, truth).astype(np.uint8)
+    stretch = (truth == PIPE) & (xyz[:, 0] > 0.3) & (xyz[:, 0] < 0.45)
+    labels[stretch] = VALVE
+    confirmed = confirm_with_geometry(xyz, None, labels, CFG).labels
+    # The pipe stays; the valve stands out of its shell: valve (its part below the pipe's
+    # top stays pipe, for the IEA's valve to take); the stretch lies on the shell: pipe.
+    assert np.mean(confirmed[truth == PIPE] == PIPE) > 0.95
+    assert np.mean(confirmed[truth == VALVE] == VALVE) > 0.5
+    assert np.all(confirmed[truth == VALVE] != 0)
+    assert np.all(confirmed[stretch] == PIPE)
+
+
+def test_geometry_drops_a_flat_patch_called_pipe():
+    rng = np.random.default_rng(3)
+    xyz, labels = _pipe_scene(rng)
     patch = (np.abs(xyz[:, 0]) < 0.2) & (np.abs(xyz[:, 1] + 0.3) < 0.1)  # seabed, called pipe
     labels[patch] = PIPE
     confirmed = confirm_with_geometry(xyz, None, labels, CFG)
@@ -150,9 +176,10 @@ def test_shipped_network_on_heldout_clouds(heldout):
     assert np.array_equal(again, predicted[0])  # seeded subsample: repeatable
     scores = per_class_scores(np.concatenate(predicted), np.concatenate(truth),
                               {0: "background", PIPE: "pipe", VALVE: "valve"})["classes"]
-    # Four clouds of one unseen world (0.78 pipe F1 for the shipped weights; an untrained
-    # network scores near 0); benchmarks/stereo.py has the full held-out figures.
-    assert scores["pipe"]["f1"] > 0.7
+    # Four clouds of one unseen world (0.845 pipe F1 for the shipped weights, 0.78 for the
+    # previous ones; an untrained network scores near 0); benchmarks/stereo.py has the full
+    # held-out figures.
+    assert scores["pipe"]["f1"] > 0.8
     assert scores["background"]["f1"] > 0.98
 
 
@@ -183,6 +210,35 @@ def test_a_valve_must_sit_on_a_pipe_axis():
         return Valve3D(np.asarray(centre, float), np.array([1.0, 0, 0]), "2way", 0.9, 0.01,
                        np.arange(3))
 
-    assert _on_a_pipe(valve([0.6, 0.02, 1.5]), [run])  # past the run's end, on its axis
-    assert not _on_a_pipe(valve([0.0, 0.25, 1.5]), [run])  # a rock beside the pipe
-    assert not _on_a_pipe(valve([1.2, 0.0, 1.5]), [run])  # far beyond the end
+    assert _on_a_pipe(valve([0.6, 0.02, 1.5]), [run], CFG)  # past the run's end, on its axis
+    assert not _on_a_pipe(valve([0.0, 0.25, 1.5]), [run], CFG)  # a rock beside the pipe
+    assert not _on_a_pipe(valve([1.2, 0.0, 1.5]), [run], CFG)  # far beyond the end
+
+
+def test_a_thin_branch_into_a_wide_pipe_is_no_valve():
+    from frontends.segmentation import Cylinder, label_shells, valve_regions
+
+    rng = np.random.default_rng(2)
+    # Seabed 1.6 m down; a 22 cm pipe along x and a 10 cm branch along y ending at its side,
+    # with the tee's socket, a ball 1.24 wide radii round the junction as the simulator's
+    # (the sensor-facing halves, as a downward camera sees them).
+    xy = rng.uniform([-0.8, -0.6], [0.8, 0.9], (25000, 2))
+    ground = np.c_[xy, np.full(len(xy), 1.6)]
+    ground = ground[(np.abs(ground[:, 1]) > 0.11) & ~((np.abs(ground[:, 0]) < 0.05)
+                                                       & (ground[:, 1] > 0))]
+    t, a = rng.uniform(-0.8, 0.8, 8000), rng.uniform(np.pi, 2 * np.pi, 8000)
+    wide = np.c_[t, 0.11 * np.cos(a), 1.49 + 0.11 * np.sin(a)]
+    t, a = rng.uniform(0.11, 0.9, 3000), rng.uniform(np.pi, 2 * np.pi, 3000)
+    thin = np.c_[0.05 * np.cos(a), t, 1.55 + 0.05 * np.sin(a)]
+    ball = rng.normal(size=(6000, 3))
+    ball = np.array([0.0, 0.0, 1.49]) + 0.1364 * ball / np.linalg.norm(ball, axis=1)[:, None]
+    xyz = np.concatenate([ground, wide, thin, ball[ball[:, 2] < 1.49]])
+    cylinders = [Cylinder(np.array([0.0, 0.0, 1.49]), np.array([1.0, 0.0, 0.0]), 0.11,
+                          (-0.8, 0.8), 0.001),
+                 Cylinder(np.array([0.0, 0.0, 1.55]), np.array([0.0, 1.0, 0.0]), 0.05,
+                          (0.11, 0.9), 0.001)]
+    labels = label_shells(xyz, cylinders, CFG)
+    # Judged against the thin pipe alone, the socket rises as a valve would; the wide pipe
+    # it belongs to says it is a fitting.
+    assert valve_regions(xyz, labels, cylinders[1:], CFG)
+    assert valve_regions(xyz, labels, cylinders, CFG) == []
