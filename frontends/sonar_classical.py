@@ -15,7 +15,9 @@
    resolution, scaled by the ratio of pixel sizes to this fan's) and length; a second RANSAC
    on the rest finds a branch. A segment that mostly follows the seabed's leading edge (its
    bright first return, an arc across the beams) is not a pipe, nor one whose returns fill
-   the corridor evenly (clutter) instead of gathering along its axis.
+   the corridor evenly (clutter) instead of gathering along its axis, nor one that casts no
+   acoustic shadow where the seabed behind it is visible (:func:`shadow_depth`: a line of
+   echoes in the water, such as a net panel's lower edge, or the seabed's own first return).
 """
 
 from __future__ import annotations
@@ -204,6 +206,75 @@ def target_half_width(xy: np.ndarray, seabed: FlatSeabed, cfg: SonarConfig) -> f
     )
 
 
+def water_level(intensity: np.ndarray) -> float:
+    """The fan's darkest level: the lowest per-bin median across beams (every 4th beam),
+    smoothed over 15 bins; the water column before the seabed, or, when the seabed fills the
+    fan from its first bin, the dim far field (a higher level: shadows then count less)."""
+    profile = np.median(intensity[:, ::4], axis=1)
+    window = min(15, len(profile))
+    return float(np.convolve(profile, np.ones(window) / window, mode="valid").min())
+
+
+def shadow_depth(
+    intensity: np.ndarray,
+    ranges_m: np.ndarray,
+    pixels: np.ndarray,
+    seabed: FlatSeabed,
+    water: float,
+    cfg: SonarConfig,
+) -> tuple[float, float]:
+    """How dark the acoustic shadow behind the echo ``pixels`` (N, 2: bin, beam) is:
+    ``(depth, contrast)``, medians over the beams, NaN when fewer than five beams can be
+    measured.
+
+    A pipe of diameter D on a flat seabed, its echo ending at slant range r, hides the seabed
+    for ``D g / (H - D)`` beyond its ground range g (sonar height H). Per beam the shadow is
+    the mean over the first half of that length (after two bins of echo tail); the seabed
+    reference the brighter (median over the beams) of as many bins just before the echo and
+    just past the shadow (a quarter length of margin for relief).
+    ``depth = (reference - shadow) / contrast`` with ``contrast = reference - water``: about
+    0.5 for the pipes of simulated pings (the shadow is as dark as the water only where the
+    speckle allows), near 0 for a line of echoes with the seabed visible behind it.
+    """
+    bin_m = float(np.median(np.abs(np.diff(ranges_m))))
+    n_bins = intensity.shape[0]
+    beams, index = np.unique(pixels[:, 1], return_inverse=True)
+    far = np.zeros(len(beams), int)
+    near = np.full(len(beams), n_bins)
+    np.maximum.at(far, index, pixels[:, 0])
+    np.minimum.at(near, index, pixels[:, 0])
+    height, diameter = seabed.altitude_m, cfg.pipe_diameter_m
+    r = ranges_m[far]
+    ground = np.sqrt(np.maximum(r**2 - height**2, 1e-6))
+    hidden = ground * diameter / max(height - diameter, 0.05)
+    length = (np.hypot(ground + hidden, height) - r) / bin_m  # shadow, bins
+    count = np.maximum(3, (0.5 * length).astype(int))
+    start = far + 2
+    past = (far + 2 + 1.25 * length).astype(int)
+    before = near - 2 - count
+    # Window means from cumulative sums down each touched beam.
+    sums = np.vstack([np.zeros((1, len(beams))), np.cumsum(intensity[:, beams], axis=0)])
+    columns = np.arange(len(beams))
+
+    def window_mean(first: np.ndarray) -> np.ndarray:
+        inside = (first >= 0) & (first + count <= n_bins)
+        lo, hi = np.clip(first, 0, n_bins), np.clip(first + count, 0, n_bins)
+        means = (sums[hi, columns] - sums[lo, columns]) / count
+        return np.where(inside, means, np.nan)
+
+    shadow = window_mean(start)
+    valid = np.isfinite(shadow)
+    # The brighter side's median over the beams (the median of per-beam maxima would favour
+    # the speckle: a maximum of two noisy means is biased up).
+    references = [window_mean(first)[valid] for first in (past, before)]
+    levels = [np.median(r[np.isfinite(r)]) for r in references if np.isfinite(r).sum() >= 5]
+    if valid.sum() < 5 or not levels:
+        return np.nan, np.nan
+    shadow_level, reference_level = np.median(shadow[valid]), max(levels)
+    contrast = float(reference_level - water)
+    return float(reference_level - shadow_level) / max(contrast, 1e-6), contrast
+
+
 def _line_distances(xy: np.ndarray, origin: np.ndarray, direction: np.ndarray) -> np.ndarray:
     offset = xy - origin
     return np.abs(offset[:, 0] * direction[1] - offset[:, 1] * direction[0])
@@ -253,6 +324,23 @@ def ransac_line(
     return inliers
 
 
+def casts_shadow(
+    intensity: np.ndarray,
+    ranges_m: np.ndarray,
+    pixels: np.ndarray,
+    seabed: FlatSeabed,
+    water: float,
+    cfg: SonarConfig,
+) -> bool:
+    """Whether the echo ``pixels`` may be a pipe by its shadow: its shadow is at least
+    ``shadow_min_depth`` deep, or the seabed behind it is too dim (``shadow_min_contrast``)
+    or too little of it is in the fan for a shadow to show."""
+    depth, contrast = shadow_depth(intensity, ranges_m, pixels, seabed, water, cfg)
+    if not np.isfinite(depth) or contrast < cfg.shadow_min_contrast:
+        return True
+    return depth >= cfg.shadow_min_depth
+
+
 def _longest_run(t: np.ndarray, max_gap: float) -> np.ndarray:
     """Mask of the largest group of positions ``t`` with no gap above ``max_gap``."""
     order = np.argsort(t)
@@ -278,6 +366,7 @@ def detect_lines(
         intensity, ranges_m, azimuths_rad, seabed, band_bins, cfg
     )
     front = seabed_front(intensity)
+    water = water_level(intensity)
     # The minimum support counts returns of the image; the cap kept one in ``stride``.
     needed = int(np.ceil(min_support(ranges_m, azimuths_rad, cfg) / stride))
     rng = np.random.default_rng(cfg.random_seed)
@@ -306,6 +395,7 @@ def detect_lines(
                 np.ptp(t) >= cfg.min_length_m
                 and along_front <= cfg.max_front_share
                 and rms <= cfg.max_residual_ratio * half_width
+                and casts_shadow(intensity, ranges_m, pixels[members], seabed, water, cfg)
             ):
                 segments.append(
                     LineSegment(

@@ -10,7 +10,9 @@
    :meth:`FlatSeabed.project_axis`), a principal curve through it (removes skeleton spurs)
    and a second-order parametric fit ``x(t), y(t)``, sampled every ``sample_spacing_m``; a
    component whose fit leaves a large residual (it runs through an elbow or a tee into the next
-   run) is first cut at its corner (:func:`split_at_corner`).
+   run) is first cut at its corner (:func:`split_at_corner`). A piece whose echo casts no
+   acoustic shadow where the seabed behind it is visible is dropped, as in the classical
+   detector (:func:`frontends.sonar_classical.casts_shadow`).
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ import numpy as np
 
 from frontends.config import SonarConfig
 from frontends.sonar import PipeTrace
+from frontends.sonar_classical import casts_shadow, water_level
 from frontends.sonar_geometry import FlatSeabed, regression_sigma
 
 DEFAULT_WEIGHTS = Path(__file__).with_name("models") / "sonar_unet.pt"
@@ -240,6 +243,7 @@ class LearnedSonarDetector:
         areas = stats[1:, cv2.CC_STAT_AREA]
         kept = np.flatnonzero(areas >= floor) + 1
         kept = kept[np.argsort(-areas[kept - 1])]
+        water = water_level(intensity)
         traces: list[PipeTrace] = []
         for label in kept:
             if len(traces) == cfg.max_segments:
@@ -247,6 +251,7 @@ class LearnedSonarDetector:
             # The component's bounding box: skeletonise only that window.
             x0, y0, width, height = stats[label, :4]
             window = components[y0 : y0 + height, x0 : x0 + width] == label
+            echo = np.argwhere(window) + np.array([y0, x0])  # the component's pixels (bin, beam)
             rows, cols = np.nonzero(skeleton(window))
             rows, cols = rows + y0, cols + x0
             _, p_level, valid = seabed.project_axis(
@@ -262,6 +267,11 @@ class LearnedSonarDetector:
                     continue
                 samples, sigma = fit
                 if np.linalg.norm(samples[-1] - samples[0]) < cfg.min_length_m:
+                    continue
+                # The shadow lies behind the whole echo, not its skeleton: the component's
+                # pixels in the piece's beams.
+                piece_echo = echo[np.isin(echo[:, 1], pixels[piece, 1])]
+                if not casts_shadow(intensity, ranges_m, piece_echo, seabed, water, cfg):
                     continue
                 traces.append(PipeTrace(samples, sigma, int(piece.sum()), pixels[piece]))
         return traces, np.isin(components, kept)

@@ -1,18 +1,23 @@
 """Training of the sonar U-Net on simulated pings (``python -m frontends.train sonar``).
 
-Seed 001's recipe where it fits a CPU budget (about 30 min of one core): horizontal flips
-(p = 0.5), resized crops and affine transforms (rotation <= 20 deg, translation <= 50 px,
-shear <= 20 deg); the input is the Wiener-deconvolved fan. Differences, and why: training
-pairs come from the simulator's label masks (600 pings of 60 random worlds, gains and
-poses) instead of 114 hand-drawn polygons; the loss is Dice plus binary cross-entropy (Dice
-alone, seed 001's, leaves the probabilities uncalibrated around the 0.5 cut and learns thin
-pipe edges slowly; the cross-entropy term gives every pixel a gradient); the crops are 160 px
-windows of the 512 px network input zoomed by 0.85-1.15, most of them centred on a pipe pixel
-(seed 001 resizes crops of 70-100 % of the image back to full size; small windows keep a CPU
-step cheap and the scale near the inference scale, and pipes fill under 1 % of a fan);
-Adam with a cosine learning-rate decay replaces SGD at 1e-4, which would not converge in
-this budget. Everything is drawn from the seed, on one thread, with deterministic kernels,
-and the weights file holds no timings, so a rerun writes the same bytes.
+``python -m frontends.train sonar --seed 0`` writes the shipped weights (twice the same bytes):
+9.5 min of one CPU core, simulation with its label renders included (16-28 min wall on the
+shared two-core machine).
+
+Seed 001's recipe where it fits a CPU budget: horizontal flips (p = 0.5), resized crops and
+affine transforms (rotation <= 20 deg, translation <= 50 px, shear <= 20 deg); the input is
+the Wiener-deconvolved fan. Differences, and why: training pairs come from the simulator's
+label masks (600 pings of 60 random worlds, gains and poses, each label voted over renders:
+:mod:`frontends.sonar_dataset`) instead of 114 hand-drawn polygons, resampled to the network
+input as soft masks; the loss is Dice plus binary cross-entropy (Dice alone, seed 001's,
+leaves the probabilities uncalibrated around the 0.5 cut and learns thin pipe edges slowly;
+the cross-entropy term gives every pixel a gradient); the crops are 160 px windows of the
+512 px network input zoomed by 0.85-1.15, most of them centred on a pipe pixel (seed 001
+resizes crops of 70-100 % of the image back to full size; small windows keep a CPU step
+cheap and the scale near the inference scale, and pipes fill under 1 % of a fan); Adam with
+a cosine learning-rate decay replaces SGD at 1e-4, which would not converge in this budget.
+Everything is drawn from the seed, on one thread, with deterministic kernels, and the
+weights file holds no timings, so a rerun writes the same bytes.
 """
 
 from __future__ import annotations
@@ -36,14 +41,18 @@ PIPE_CROP_SHARE = 0.6
 
 
 def prepare(samples: list[SonarSample], cfg: SonarConfig) -> tuple[np.ndarray, np.ndarray]:
-    """Network inputs (N, S, S) float32 and pipe masks (N, S, S) uint8 at ``network_size``."""
+    """Network inputs (N, S, S) float32 and pipe masks (N, S, S) float32 in 0..1 at
+    ``network_size``, resampled as the input is (pixel centres aligned). The detector maps the
+    probabilities back with the inverse of that resampling; OpenCV's INTER_NEAREST instead
+    takes ``floor(row * scale)``, which put the 495-bin fans' masks half a bin off their
+    echoes."""
     size = cfg.network_size
     inputs = np.stack(
         [network_input(s.intensity / 255.0, s.azimuths_rad, cfg) for s in samples]
     ).astype(np.float32)
     masks = np.stack(
         [
-            cv2.resize(s.pipe_mask.astype(np.uint8), (size, size), interpolation=cv2.INTER_NEAREST)
+            cv2.resize(s.pipe_mask.astype(np.float32), (size, size), interpolation=cv2.INTER_LINEAR)
             for s in samples
         ]
     )
@@ -56,7 +65,7 @@ def _crop_centres(masks: np.ndarray, index: np.ndarray, rng: np.random.Generator
     size = masks.shape[-1]
     centres = rng.uniform(-1.0, 1.0, (len(index), 2))
     for k, i in enumerate(index):
-        rows, cols = np.nonzero(masks[i])
+        rows, cols = np.nonzero(masks[i] > 0.5)
         if rows.size and rng.random() < PIPE_CROP_SHARE:
             pick = int(rng.integers(rows.size))
             centres[k] = (np.array([cols[pick], rows[pick]]) + 0.5) * 2.0 / size - 1.0
@@ -108,8 +117,8 @@ def validation_dice(model, inputs: np.ndarray, masks: np.ndarray, threshold: flo
     with torch.inference_mode():
         for x, y in zip(inputs, masks, strict=True):
             p = torch.sigmoid(model(torch.from_numpy(x)[None, None]))[0, 0].numpy() > threshold
-            intersection += float(np.sum(p & (y > 0)))
-            total += float(p.sum() + (y > 0).sum())
+            intersection += float(np.sum(p & (y > 0.5)))
+            total += float(p.sum() + (y > 0.5).sum())
     model.train()
     return 2.0 * intersection / total if total else 1.0
 
@@ -127,7 +136,7 @@ def fit(x_train: np.ndarray, y_train: np.ndarray, steps: int, batch: int, seed: 
     torch.manual_seed(seed)
     torch.use_deterministic_algorithms(True)
     images = torch.from_numpy(x_train)[:, None]
-    targets = torch.from_numpy(y_train.astype(np.float32))[:, None]
+    targets = torch.from_numpy(y_train)[:, None]
     rng = np.random.default_rng([seed, 5])
     model = SonarUNet(CHANNELS)
     optimiser = torch.optim.Adam(model.parameters(), lr=2e-3)
@@ -138,7 +147,7 @@ def fit(x_train: np.ndarray, y_train: np.ndarray, steps: int, batch: int, seed: 
         index = torch.from_numpy(chosen)
         grid = _augment_grids(_crop_centres(y_train, chosen, rng), size, rng)
         x = nnf.grid_sample(images[index], grid, mode="bilinear", align_corners=False)
-        y = nnf.grid_sample(targets[index], grid, mode="nearest", align_corners=False)
+        y = nnf.grid_sample(targets[index], grid, mode="bilinear", align_corners=False)
         loss = segmentation_loss(model(x), y)
         optimiser.zero_grad()
         loss.backward()
@@ -154,7 +163,7 @@ def train_sonar(
     out: Path | None = None,
     train_count: int = 600,
     validation_count: int = 40,
-    steps: int = 4000,
+    steps: int = 2500,
     batch: int = 8,
 ) -> Path:
     """Simulate the data, train the U-Net, write the weights (default: the shipped file)."""

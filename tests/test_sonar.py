@@ -37,11 +37,13 @@ def synthetic_fan(
     line: tuple[np.ndarray, np.ndarray] | None,
     bins: int = 400,
     beams: int = 512,
+    shadow: bool = True,
 ) -> SonarFan:
     """A uint8 fan like the simulator's: exponential speckle everywhere, brighter returns
     where a pipe of DIAMETER_M lies on the flat seabed (``line`` = point, unit direction of its
     axis in the levelled plane). The pipe echoes from its near surface: a return at range r
-    comes from the axis point at r + D/2 along the same ray."""
+    comes from the axis point at r + D/2 along the same ray. Behind it (``shadow``) the seabed
+    whose ray passes through the pipe is hidden: noise only, a quarter of the seabed's level."""
     rng = np.random.default_rng(seed)
     ranges = np.linspace(0.1, 10.0, bins)
     azimuths = np.linspace(FOV_RAD / 2, -FOV_RAD / 2, beams)
@@ -49,6 +51,22 @@ def synthetic_fan(
     if line is not None:
         seabed = FlatSeabed.from_rig(tilted_sonar(), altitude_m, 0.1, APERTURE_RAD)
         r, theta = np.meshgrid(ranges, azimuths, indexing="ij")
+        if shadow:
+            _, p_floor, on_floor = seabed.project(r.ravel(), theta.ravel())
+            # The ray from the sonar (height H) to a seabed point, at the fraction u of the
+            # way, is a(u) = a0 + u (a1 - a0) across the axis line and H (1 - u) high; the
+            # point is hidden when that passes through the pipe, a^2 + (z - D/2)^2 < D^2/4:
+            # a quadratic in u with a root in (0, 1).
+            height, radius = seabed.altitude_m, DIAMETER_M / 2
+            normal = np.array([-line[1][1], line[1][0]])
+            a0 = -line[0] @ normal
+            delta = (p_floor[:, :2] - line[0]) @ normal - a0
+            qa = delta**2 + height**2
+            qb = 2.0 * (a0 * delta - height * (height - radius))
+            qc = a0**2 + (height - radius) ** 2 - radius**2
+            u = np.clip(-qb / (2.0 * qa), 0.0, 1.0)  # where the ray comes closest
+            hidden = on_floor & (qa * u**2 + qb * u + qc < 0.0)
+            image[hidden.reshape(bins, beams)] *= 0.25
         axis_r = r.ravel() + DIAMETER_M / 2
         _, p_level, valid = seabed.project(axis_r, theta.ravel(), DIAMETER_M / 2)
         phi, _, _ = seabed.elevation(axis_r, theta.ravel(), DIAMETER_M / 2)
@@ -163,6 +181,15 @@ def test_classical_detects_a_synthetic_pipe(seed):
     assert observation.ends == (PipeEnd.CUT, PipeEnd.CUT)
 
 
+def test_classical_rejects_a_line_of_echoes_without_a_shadow():
+    # The same echoes with the seabed visible behind them (a net panel's lower edge, say):
+    # no pipe.
+    altitude = 1.6
+    line = (np.array([4.5, 0.3]), np.array([np.cos(1.2), np.sin(1.2)]))
+    fan = synthetic_fan(0, altitude, line, shadow=False)
+    assert frontend().detect(fan, 0, 255.0, altitude).observations == []
+
+
 def test_classical_sees_a_real_end():
     altitude = 1.6
     direction = np.array([1.0, 0.0])
@@ -176,7 +203,11 @@ def test_classical_sees_a_real_end():
     intensity = fan.intensity.copy()
     intensity[beyond] = np.clip(rng.exponential(0.12, beyond.sum()) * 255, 0, 255).astype(np.uint8)
     fan = SonarFan(intensity, fan.ranges_m, fan.azimuths_rad, fan.elevation_aperture_rad)
-    observation = frontend().detect(fan, 0, 255.0, altitude).observations[0]
+    # The shadow test is off: this pipe runs straight out under the sonar, so its shadow lies
+    # beside it and its end cap's shadow, behind it in range, was erased with the pipe; the
+    # end's kind is what is tested.
+    cfg = SonarConfig(pipe_diameter_m=DIAMETER_M, shadow_min_contrast=1.0)
+    observation = SonarFrontend(cfg, tilted_sonar()).detect(fan, 0, 255.0, altitude).observations[0]
     far = int(np.argmax(observation.axis_sensor[:, 0] - observation.axis_sensor[0, 0]).clip(0))
     ends = {0: observation.ends[0], len(observation.axis_sensor) - 1: observation.ends[1]}
     assert ends[far] == PipeEnd.END

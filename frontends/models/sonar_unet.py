@@ -5,7 +5,9 @@ convolutions up, batch norm + ReLU after every convolution, a dropout layer, one
 convolution without batch norm). To run a 512 x 512 image at >= 10 Hz on one CPU core, this
 one also starts with a stride-2 convolution (the sonar's 1 degree beams span four 0.25 degree
 columns, so half the width loses no azimuth detail) and ends with a stride-2 transposed
-convolution back to full resolution.
+convolution back to full resolution, where one more convolution sees the upsampled features
+beside the input image itself: a pipe's echo is only 5-9 range bins deep, so a one-bin error
+on each side costs a fifth of its Dice, and the input's own bins place the edges.
 """
 
 from __future__ import annotations
@@ -49,14 +51,20 @@ class SonarUNet(nn.Module):
             [nn.ConvTranspose2d(b, a, 2, stride=2) for a, b in pairwise(channels)]
         )
         self.merge = nn.ModuleList([_block(2 * a, a) for a in channels[:-1]])
-        self.head = nn.Sequential(
+        self.upsample = nn.Sequential(
             nn.ConvTranspose2d(channels[0], channels[0], 2, stride=2),
+            nn.ReLU(inplace=True),
+        )
+        self.head = nn.Sequential(
+            nn.Conv2d(channels[0] + 1, channels[0], 3, padding=1, bias=False),
+            nn.BatchNorm2d(channels[0]),
             nn.ReLU(inplace=True),
             nn.Conv2d(channels[0], 1, 1),
         )
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """Pipe logits of a batch."""
+        image = x
         x = self.stem(x)
         skips = []
         for level, block in enumerate(self.down):
@@ -65,4 +73,4 @@ class SonarUNet(nn.Module):
         x = self.dropout(skips.pop())
         for up, merge in zip(reversed(self.up), reversed(self.merge), strict=True):
             x = merge(torch.cat([up(x), skips.pop()], dim=1))
-        return self.head(x)
+        return self.head(torch.cat([self.upsample(x), image], dim=1))
