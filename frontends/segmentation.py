@@ -25,6 +25,7 @@ Labels: 0 background, 1 pipe, 2 valve (the classes of seed 000).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 from scipy import ndimage
@@ -86,7 +87,9 @@ def estimate_normals(xyz: np.ndarray, knn: int) -> np.ndarray:
     """Unit normals (PCA of ``knn`` neighbours) facing the sensor at the origin."""
     import open3d as o3d
 
-    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(xyz))
+    # Vector3dVector copies float64 arrays in bulk but converts any other dtype point by
+    # point (19 ms on 35k float32 points, against 0.5 ms): cast first (exact).
+    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(xyz.astype(np.float64)))
     cloud.estimate_normals(o3d.geometry.KDTreeSearchParamKNN(knn))
     normals = np.asarray(cloud.normals)
     flip = np.einsum("ij,ij->i", normals, xyz) > 0.0
@@ -124,17 +127,21 @@ def _fit_circle(
     """Circle (centre, radius) through 2-D points ``q``: from ``init`` or an algebraic fit, a
     few Gauss-Newton steps with the radius kept in [r_min, r_max] (a narrow visible arc leaves
     it ill-posed)."""
+    # Matrices filled in place rather than rebuilt by np.c_ each step (same values, less
+    # overhead: this runs ~40 times a frame).
+    a = np.empty((len(q), 3))
+    a[:, 2] = -1.0
     if init is None:
-        a = np.c_[2.0 * q, np.ones(len(q))]
-        (cx, cy, c0), *_ = np.linalg.lstsq(a, (q**2).sum(1), rcond=None)
+        a[:, :2] = -2.0 * q
+        (cx, cy, c0), *_ = np.linalg.lstsq(-a, (q**2).sum(1), rcond=None)
         init = (np.array([cx, cy]), np.sqrt(max(c0 + cx**2 + cy**2, 0.0)))
     centre = np.asarray(init[0], float)
     radius = float(np.clip(init[1], r_min, r_max))
     for _ in range(5):
         diff = q - centre
         dist = np.maximum(np.linalg.norm(diff, axis=1), 1e-9)
-        jac = np.c_[-diff / dist[:, None], -np.ones(len(q))]
-        step, *_ = np.linalg.lstsq(jac, -(dist - radius), rcond=None)
+        np.divide(-diff, dist[:, None], out=a[:, :2])
+        step, *_ = np.linalg.lstsq(a, -(dist - radius), rcond=None)
         centre = centre + step[:2]
         radius = float(np.clip(radius + step[2], r_min, r_max))
     return centre, radius
@@ -147,18 +154,26 @@ class _CylinderFitter:
         self, xyz: np.ndarray, normals: np.ndarray, salient: np.ndarray, cfg: StereoConfig
     ) -> None:
         self.xyz, self.normals, self.salient, self.cfg = xyz, normals, salient, cfg
+        # The geometry is float64 whatever ``xyz`` is (float32 from the clouds): cast once here
+        # rather than in every pass over the points (exact, so the results are the same).
+        self.xyz64 = np.asarray(xyz, np.float64)
         self.tol = shell_tolerance(xyz, cfg)
         self.r_min, self.r_max = cfg.pipe_radius_range_m
 
+    @cached_property
+    def norm2(self) -> np.ndarray:
+        """|x|^2 of every point (for the expanded distances of ``support`` and ``refine``)."""
+        return np.einsum("ij,ij->i", self.xyz64, self.xyz64)
+
     def shell(self, point, direction, radius) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(shell mask, radial distance, t) of every point for one cylinder."""
-        rel = self.xyz - point
+        rel = self.xyz64 - point
         t = rel @ direction
         radial = rel - t[:, None] * direction
         dist = np.linalg.norm(radial, axis=1)
         in_shell = np.abs(dist - radius) < self.tol
         # Facing the sensor: the visible arc of a solid pipe is the half nearer the camera.
-        in_shell &= np.einsum("ij,ij->i", radial, self.xyz) < 0.0
+        in_shell &= np.einsum("ij,ij->i", radial, self.xyz64) < 0.0
         return in_shell, dist, t
 
     def longest_run(self, t: np.ndarray) -> tuple[float, float]:
@@ -183,15 +198,21 @@ class _CylinderFitter:
     def support(self, hypotheses: list[tuple]) -> np.ndarray:
         """Shell points whose normals agree with the cylinder, for every hypothesis at once
         (ranks hypotheses: a rock patch fills a thick shell too, with the wrong normals)."""
-        point = np.array([h[0] for h in hypotheses])[:, None]  # (H, 1, 3)
-        direction = np.array([h[1] for h in hypotheses])[:, None]
+        point = np.array([h[0] for h in hypotheses])  # (H, 3)
+        direction = np.array([h[1] for h in hypotheses])
         radius = np.array([h[2] for h in hypotheses])[:, None]
-        rel = self.xyz[None] - point  # (H, N, 3)
-        radial = rel - np.sum(rel * direction, axis=2, keepdims=True) * direction
-        dist = np.maximum(np.linalg.norm(radial, axis=2), 1e-9)
-        in_shell = (np.abs(dist - radius) < self.tol[None]) & (np.sum(radial * self.xyz, 2) < 0)
-        cos = np.sum(radial * self.normals[None], axis=2) / dist
-        agree = cos > np.cos(np.radians(2.0 * self.cfg.max_normal_error_deg))
+        xyz = self.xyz64
+        # Every dot product of rel = x - p with a vector w expanded as x.w - p.w, so the work is
+        # a few (N, 3) @ (3, H) products instead of (H, N, 3) temporaries (about 3x faster):
+        # t = rel.d, |radial|^2 = |rel|^2 - t^2, radial.w = rel.w - t (d.w).
+        t = xyz @ direction.T - np.sum(point * direction, 1)  # (N, H)
+        rel2 = (self.norm2[:, None] - 2.0 * xyz @ point.T + np.sum(point**2, 1)).T
+        dist = np.sqrt(np.maximum(rel2 - t.T**2, 1e-18))  # (H, N)
+        facing = (self.norm2 - point @ xyz.T - t.T * (direction @ xyz.T)) < 0.0
+        in_shell = (np.abs(dist - radius) < self.tol[None]) & facing
+        normal_dot = (np.sum(xyz * self.normals, 1) - point @ self.normals.T
+                      - t.T * (direction @ self.normals.T))
+        agree = normal_dot / dist > np.cos(np.radians(2.0 * self.cfg.max_normal_error_deg))
         return np.sum(in_shell & agree, axis=1)
 
     def refine(
@@ -213,15 +234,19 @@ class _CylinderFitter:
             init = (np.array([(line_point - centroid) @ u, (line_point - centroid) @ v]), radius)
         # Only points near the starting line can join (keeps the iterations cheap).
         reach = 1.5 * (self.r_max if start is None else start[2]) + 0.03
-        rel = self.xyz - line_point
-        near = np.einsum("ij,ij->i", rel, rel) - (rel @ direction) ** 2 < reach**2
+        # Squared distance to the line |rel|^2 - (rel.d)^2 expanded in x.p and x.d: two
+        # matrix-vector products over the cloud instead of (N, 3) temporaries. (Rounding can
+        # only move points at the edge of the reach, a wide margin around any shell.)
+        along = self.xyz64 @ direction - line_point @ direction
+        rel2 = self.norm2 - 2.0 * (self.xyz64 @ line_point) + line_point @ line_point
+        near = rel2 - along**2 < reach**2
         sub = _CylinderFitter(self.xyz[near], self.normals[near], self.salient[near], self.cfg)
         cylinder = None
         for _ in range(iterations):
             u, v = _basis(direction)
             # A few hundred points pin a circle down as well as thousands.
             sample = pts[:: max(1, len(pts) // 400)] - centroid
-            q = np.c_[sample @ u, sample @ v]
+            q = np.column_stack((sample @ u, sample @ v))
             centre, radius = _fit_circle(q, self.r_min, self.r_max, init)
             point = centroid + centre[0] * u + centre[1] * v
             in_shell, dist, t = sub.shell(point, direction, radius)
@@ -244,17 +269,19 @@ class _CylinderFitter:
     def accept(self, cyl: Cylinder) -> np.ndarray | None:
         """Indices of the cylinder's points when it passes the physical tests, else ``None``."""
         cfg = self.cfg
-        in_shell, dist, t = self.shell(cyl.point, cyl.direction, cyl.radius)
         lo, hi = cyl.t_range
+        # The tests on the cylinder alone first: they spare a pass over the points.
+        if hi - lo < max(cfg.min_pipe_length_m, cfg.min_length_diameters * 2.0 * cyl.radius):
+            return None
+        if cyl.rms > 0.5 * cyl.radius:
+            return None
+        in_shell, dist, t = self.shell(cyl.point, cyl.direction, cyl.radius)
         along = (t >= lo) & (t <= hi)
         keep = in_shell & along
-        length = hi - lo
-        if length < max(cfg.min_pipe_length_m, cfg.min_length_diameters * 2.0 * cyl.radius):
-            return None
-        if keep.sum() < cfg.min_pipe_points or cyl.rms > 0.5 * cyl.radius:
+        if keep.sum() < cfg.min_pipe_points:
             return None
         up = cyl.toward_sensor()
-        rel = self.xyz - cyl.point
+        rel = self.xyz64 - cyl.point
         # A solid pipe hides everything inside the half of its bore facing the sensor; a rock
         # cut by a cylinder does not. (The far half fills with stereo smear at the silhouette.)
         inside = along & (dist < cyl.radius - self.tol) & (rel @ up > 0.0)
@@ -267,7 +294,7 @@ class _CylinderFitter:
         if beside.sum() >= 5 and np.median(rel[beside] @ up) > cfg.max_side_height * cyl.radius:
             return None
         u, v = _basis(cyl.direction)
-        radial = self.xyz[keep] - cyl.point
+        radial = self.xyz64[keep] - cyl.point
         angle = np.arctan2(radial @ v, radial @ u)
         spread = np.degrees(np.ptp(np.unwrap(np.sort(angle))))
         if spread < cfg.min_arc_deg:
@@ -353,12 +380,13 @@ def _components(xyz: np.ndarray, idx: np.ndarray, radius: float, min_size: int) 
 
 
 def _pair_hypotheses(
-    fitter: _CylinderFitter, rng: np.random.Generator, count: int, focus: np.ndarray
+    fitter: _CylinderFitter, tree: cKDTree, rng: np.random.Generator, count: int,
+    focus: np.ndarray,
 ):
     """Cylinders (point, direction, radius) from pairs of points with crossing normals; a
     quarter of the first points are drawn from ``focus`` (raised regions, where pipes lie),
     a quarter from where the surface turns away from the dominant (seabed) normal, as a pipe's
-    flanks do, and the rest uniformly."""
+    flanks do, and the rest uniformly; partners are looked up in ``tree`` (of ``fitter.xyz``)."""
     xyz, normals = fitter.xyz, fitter.normals
     dominant = np.median(normals, axis=0)
     dominant /= np.linalg.norm(dominant)
@@ -374,7 +402,7 @@ def _pair_hypotheses(
     offset -= np.einsum("ij,ij->i", offset, normals[i])[:, None] * normals[i]
     length = np.exp(rng.uniform(np.log(fitter.r_min), np.log(fitter.r_max), (count, 1)))
     offset *= length / np.maximum(np.linalg.norm(offset, axis=1, keepdims=True), 1e-12)
-    _, j = cKDTree(xyz).query(xyz[i] + offset)
+    _, j = tree.query(xyz[i] + offset)
     direction = np.cross(normals[i], normals[j])
     sin = np.linalg.norm(direction, axis=1)
     ok = (sin > np.sin(np.radians(10))) & (i != j)
@@ -424,14 +452,14 @@ def find_pipes(xyz: np.ndarray, rgb: np.ndarray | None, cfg: StereoConfig) -> li
             salient[region] = True
             seeds.append((region, None))
     fitter = _CylinderFitter(pts, estimate_normals(pts, cfg.normal_knn), salient, cfg)
+    tree = cKDTree(pts)  # one tree for the patches and the pair partners
     if rgb is not None and cfg.use_colour_hypotheses:
         # A region of pipe colour can hold a tee, an elbow or a valve, which no one cylinder
         # fits: local patches of it can be straight pipe.
-        tree = cKDTree(pts)
         for region in [r for r, _ in seeds]:
             seeds += [(local, None) for local in patches(pts, tree, region, rng, cfg)]
-    raised = [i for region in _raised_regions(pts, cfg) for i in region]
-    hypotheses = _pair_hypotheses(fitter, rng, cfg.pair_hypotheses, np.asarray(raised, int))
+    raised = np.concatenate([np.empty(0, int), *_raised_regions(pts, cfg)])
+    hypotheses = _pair_hypotheses(fitter, tree, rng, cfg.pair_hypotheses, raised)
     if hypotheses:
         # Rank on an eighth of the points, refine only the best few.
         sub = rng.choice(len(pts), max(len(pts) // 8, 1), replace=False)
@@ -449,14 +477,26 @@ def find_pipes(xyz: np.ndarray, rgb: np.ndarray | None, cfg: StereoConfig) -> li
             members = fitter.run_members(*hypotheses[h])
             if members is not None:
                 seeds.append((members, hypotheses[h]))
-    scored = []
-    for members, start in seeds:
+
+    def fit(members: np.ndarray, start: tuple | None) -> tuple | None:
         cyl = fitter.refine(members, start)
-        if cyl is None:
-            continue
-        support = fitter.accept(cyl)
-        if support is not None:
-            scored.append((len(support), cyl, support))
+        support = None if cyl is None else fitter.accept(cyl)
+        return None if support is None else (len(support), cyl, support)
+
+    scored = []
+    # The patches of a small colour region are often the whole region again: fit each point
+    # set once (refine and accept are deterministic) and score the repeats alike.
+    fitted: dict[bytes, tuple | None] = {}
+    for members, start in seeds:
+        if start is None:
+            key = members.tobytes()
+            if key not in fitted:
+                fitted[key] = fit(members, None)
+            outcome = fitted[key]
+        else:
+            outcome = fit(members, start)
+        if outcome is not None:
+            scored.append(outcome)
     accepted: list[Cylinder] = []
     taken = np.zeros(len(pts), bool)
     for _, cyl, support in sorted(scored, key=lambda s: -s[0]):
