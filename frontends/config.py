@@ -204,8 +204,16 @@ class SonarConfig(BaseModel):
     altitude_m: float = Field(
         2.0, gt=0.0, description="base_link altitude over the seabed when no DVL value is given, m"
     )
+    # The DVL measures the altitude under the vehicle; the sonar sees the seabed 2-6 m ahead.
+    # Over the simulated pipe field (relief std 0.12 m, 9 m wavelength) the height difference
+    # between the two is 0.14-0.18 m RMS, and sonar pipe axes sat 0.35-0.39 m off the stereo
+    # ones in the default mission: 0.1 m made the sonar overconfident (its pipe runs did not
+    # merge with the stereo ones: 13 duplicated runs against 4 at 0.25 m, ATE 0.073 vs 0.047 m).
     altitude_sigma_m: float = Field(
-        0.1, gt=0.0, description="altitude uncertainty (DVL + seabed relief under the fan), m"
+        0.25,
+        gt=0.0,
+        description="altitude uncertainty of the sonar's footprint: DVL noise plus the seabed "
+        "relief between the vehicle's nadir and the fan, m",
     )
     azimuth_sigma_rad: float = Field(
         0.0087, gt=0.0, description="bearing noise of one return, rad (0.5 deg beam width)"
