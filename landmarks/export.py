@@ -269,12 +269,23 @@ def map_cloud(landmark_map: LandmarkMap, step_m: float = 0.05) -> tuple[np.ndarr
     return points, colors
 
 
+_EMPTY_PLY = (
+    "ply\nformat binary_little_endian 1.0\nelement vertex 0\nproperty double x\n"
+    "property double y\nproperty double z\nproperty uchar red\nproperty uchar green\n"
+    "property uchar blue\nend_header\n"
+)
+
+
 def write_ply(landmark_map: LandmarkMap, path: str | Path, step_m: float = 0.05) -> Path:
     """Write the coloured cloud of :func:`map_cloud` as a binary PLY (atomically)."""
     import open3d as o3d  # heavy import kept out of the module import
 
     path = Path(path)
     points, colors = map_cloud(landmark_map, step_m)
+    if len(points) == 0:
+        # open3d refuses to write an empty cloud; a map with no landmarks (a run whose
+        # frontends confirmed nothing) still gets its file, with the header of the same layout.
+        return atomic_write_text(path, _EMPTY_PLY)
     cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
     cloud.colors = o3d.utility.Vector3dVector(colors)
     # open3d picks the format from the extension, so the temporary name must end in .ply.

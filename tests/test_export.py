@@ -135,3 +135,11 @@ def test_geodetic_round_trip_at_high_latitude():
                        for a, o, h in zip(lat, lon, height, strict=True)])
     back = (p_ecef - _ecef(lat0, lon0, origin.height_m)) @ _ecef_R_enu(lat0, lon0)
     assert np.allclose(back, p_enu, atol=1e-6)
+
+
+def test_an_empty_map_still_exports_every_file(tmp_path):
+    written = export_map(LandmarkMap(), tmp_path)
+    assert sorted(p.name for p in written) == ["inventory.csv", "map.geojson", "map.ply"]
+    cloud = o3d.io.read_point_cloud(str(tmp_path / "map.ply"))
+    assert len(cloud.points) == 0
+    assert json.loads((tmp_path / "map.geojson").read_text())["features"] == []
