@@ -113,11 +113,15 @@ class AssociationConfig(BaseModel):
         description="a track's fused position sigma never drops below this in gating (its "
         "estimate also carries pose errors that fusion does not model), m",
     )
+    # Above the flat-seabed sonar's honest vertical sigma (about 0.25-0.3 m: DVL altitude plus
+    # relief under the fan), so a sonar-only mission still maps pipes (default mission, sonar
+    # only: SLAM/DR ATE 0.54; at 0.25 m no run starts and SLAM is DR); below what a sonar
+    # return with its elevation left to the aperture gives.
     run_seed_max_sigma_m: float = Field(
-        0.25,
+        0.35,
         gt=0.0,
         description="a pipe observation starts a run only if every sample's sigma is below this "
-        "(a sonar's elevation is not), m",
+        "(a sonar's elevation left free over its aperture is not), m",
     )
     run_confirm_direction_sigma_rad: float = Field(
         0.05,
