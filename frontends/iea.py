@@ -611,7 +611,7 @@ def _seen(tree: cKDTree, probe: np.ndarray, cfg: StereoConfig) -> bool:
 
 def _classify_ends(runs, valves, elbows, tees, tree, cfg) -> list[np.ndarray]:
     """Label each run end (elbow, tee, valve, a real end, or cut by the view) in place;
-    returns the real pipe ends."""
+    returns the real pipe ends. ``tree``: see :func:`_seen` (None only without runs)."""
     pipe_ends: list[np.ndarray] = []
     for run in runs:
         for k, (end, outward) in enumerate(((run.p0, -run.direction), (run.p1, run.direction))):
@@ -763,8 +763,10 @@ def extract(
     # A valve's body is no pipe (one diameter either side of its centre); a tee's socket is,
     # up to the centre, as the fittings are in seed 000's labels.
     runs = _cut_at_joints(runs, [(v.centre, 1.0) for v in valves] + [(t, 0.0) for t in tees])
+    # The grid's tree only when some run end may need it (none: a frame of seabed only).
     pipe_ends = _classify_ends(runs, valves, elbows, tees,
-                               cKDTree(xyz[downsample(xyz, cfg.grow_radius_m)]), cfg)
+                               cKDTree(xyz[downsample(xyz, cfg.grow_radius_m)]) if runs else None,
+                               cfg)
     return Extraction(runs, valves, elbows, tees, pipe_ends, instances, instance_class)
 
 

@@ -376,7 +376,12 @@ class MissionWriter:
                 self._queue.put(None)
                 self._thread.join()
                 self._thread = None
-            self._writer.close()
+            try:
+                self._writer.close()
+            except Exception:
+                if exc_type is None:
+                    self._raise_writer_error()  # the failure the close's own follows from
+                raise
             if exc_type is None:
                 self._raise_writer_error()
                 written = sorted((self._tmp_root / "bag").glob("*.mcap"))
