@@ -244,10 +244,10 @@ def shadow_depth(
     np.maximum.at(far, index, pixels[:, 0])
     np.minimum.at(near, index, pixels[:, 0])
     height, diameter = seabed.altitude_m, cfg.pipe_diameter_m
-    r = ranges_m[far]
-    ground = np.sqrt(np.maximum(r**2 - height**2, 1e-6))
+    echo_end_m = ranges_m[far]
+    ground = np.sqrt(np.maximum(echo_end_m**2 - height**2, 1e-6))
     hidden = ground * diameter / max(height - diameter, 0.05)
-    length = (np.hypot(ground + hidden, height) - r) / bin_m  # shadow, bins
+    length = (np.hypot(ground + hidden, height) - echo_end_m) / bin_m  # shadow, bins
     count = np.maximum(3, (0.5 * length).astype(int))
     start = far + 2
     past = (far + 2 + 1.25 * length).astype(int)
@@ -267,7 +267,8 @@ def shadow_depth(
     # The brighter side's median over the beams (the median of per-beam maxima would favour
     # the speckle: a maximum of two noisy means is biased up).
     references = [window_mean(first)[valid] for first in (past, before)]
-    levels = [np.median(r[np.isfinite(r)]) for r in references if np.isfinite(r).sum() >= 5]
+    levels = [np.median(side[np.isfinite(side)]) for side in references
+              if np.isfinite(side).sum() >= 5]
     if valid.sum() < 5 or not levels:
         return np.nan, np.nan
     shadow_level, reference_level = np.median(shadow[valid]), max(levels)
