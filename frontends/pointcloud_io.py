@@ -117,15 +117,7 @@ def read_cloud_frame(path: str | Path, topic: str, index: int = 0) -> Cloud:
     from slam.mission import Mission
 
     with Mission(path) as mission:
-        if not mission.has_topic(topic):
-            available = sorted(t.name for t in mission.topics())
-            raise ValueError(
-                f"{path}: no point cloud topic {topic!r} (mission.topics.stereo_cloud); "
-                f"topics are {available}"
-            )
-        count = 0
-        for item in mission.messages([topic], {topic: ("sensor_msgs/msg/PointCloud2",)}):
-            if count == index:
-                return cloud_from_pointcloud2(item.message)
-            count += 1
-    raise ValueError(f"{path}: topic {topic!r} has {count} messages, asked for index {index}")
+        item = mission.nth_message(
+            topic, ("sensor_msgs/msg/PointCloud2",), index, "mission.topics.stereo_cloud"
+        )
+    return cloud_from_pointcloud2(item.message)

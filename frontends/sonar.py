@@ -262,19 +262,9 @@ def read_sonar_frame(
             raise ValueError(f"{path}: expected a one-channel polar image, got {pixels.shape}")
         return polar_fan(pixels, cfg), _IMAGE_FULL_SCALE.get(pixels.dtype, 1.0), 0
     with Mission(path) as mission:
-        if not mission.has_topic(topic):
-            available = sorted(t.name for t in mission.topics())
-            raise ValueError(
-                f"{path}: no sonar topic {topic!r} (mission.topics.sonar_image); "
-                f"topics are {available}"
-            )
-        count = 0
-        for item in mission.messages([topic], {topic: SONAR_MESSAGE_TYPES}):
-            if count == index:
-                fan, full_scale = fan_from_message(item.message, cfg, item.msgtype)
-                return fan, full_scale, stamp_to_ns(item.message.header.stamp)
-            count += 1
-    raise ValueError(f"{path}: topic {topic!r} has {count} messages, asked for index {index}")
+        item = mission.nth_message(topic, SONAR_MESSAGE_TYPES, index, "mission.topics.sonar_image")
+    fan, full_scale = fan_from_message(item.message, cfg, item.msgtype)
+    return fan, full_scale, stamp_to_ns(item.message.header.stamp)
 
 
 def _read_png(path: Path) -> np.ndarray:

@@ -205,6 +205,26 @@ class Mission:
                 ) from None
             yield StampedMessage(connection.topic, connection.msgtype, timestamp, message)
 
+    def nth_message(
+        self, topic: str, expected_types: Sequence[str], index: int, config_field: str
+    ) -> StampedMessage:
+        """The ``index``-th message (0-based) of ``topic``; MissionError naming the topic, the
+        config field that chose it and the available topics when it is absent, or the count
+        when it has fewer messages."""
+        if not self.has_topic(topic):
+            available = sorted({c.topic for c in self.reader.connections})
+            raise MissionError(
+                f"{self.path}: no topic {topic!r} ({config_field}); topics are {available}"
+            )
+        count = 0
+        for item in self.messages([topic], {topic: expected_types}):
+            if count == index:
+                return item
+            count += 1
+        raise MissionError(
+            f"{self.path}: topic {topic!r} has {count} messages, asked for index {index}"
+        )
+
 
 def _short(error: BaseException) -> str:
     text = str(error).strip().splitlines()
