@@ -13,10 +13,10 @@ process): frames made, seconds spent, CPU milliseconds per frame, frames per sec
 time spent. ``navigation_s`` is the world, trajectory and navigation simulation; ``wall_s`` the
 whole run including writing the MCAP (and the previews with ``--previews``; ``infraslam
 simulate`` draws them); ``cpu_s`` the CPU time of the main process (its MCAP writer thread
-included) and of the sensor workers (their start included); ``realtime_factor`` vehicle
-seconds per wall second; ``mission_mb`` the size of the (zstd-chunked) MCAP written. The
-machine's load average is printed with the figures: on a shared machine wall times follow the
-load, CPU times much less.
+included) and of the sensor workers (their start included; ``worker_cpu_s`` of it);
+``realtime_factor`` vehicle seconds per wall second; ``mission_mb`` the size of the
+(zstd-chunked) MCAP written. The machine's load average is printed with the figures: on a
+shared machine wall times follow the load, CPU times much less.
 """
 
 from __future__ import annotations
@@ -68,6 +68,7 @@ def main() -> None:
         "vehicle_s": round(result.duration_s, 3),
         "wall_s": round(result.wall_time_s, 3),
         "cpu_s": round(result.cpu_time_s, 3),
+        "worker_cpu_s": round(result.worker_cpu_s, 3),
         "navigation_s": round(result.navigation_s, 3),
         "realtime_factor": round(result.duration_s / result.wall_time_s, 2),
         "messages": sum(result.message_counts.values()),
@@ -89,8 +90,10 @@ def main() -> None:
         f"mission: {summary['vehicle_s']:.0f} vehicle s, {summary['messages']} messages "
         f"({summary['mission_mb']:.0f} MB of MCAP), "
         f"navigation {summary['navigation_s']:.2f} s, wall {summary['wall_s']:.1f} s "
-        f"({summary['realtime_factor']:.1f}x real time), CPU {summary['cpu_s']:.1f} s, "
-        f"{summary['workers']} sensor workers, load average {load_before[0]:.1f} before / "
+        f"({summary['realtime_factor']:.1f}x real time), CPU {summary['cpu_s']:.1f} s "
+        f"(main process {summary['cpu_s'] - summary['worker_cpu_s']:.1f} s, "
+        f"{summary['workers']} sensor workers {summary['worker_cpu_s']:.1f} s), "
+        f"load average {load_before[0]:.1f} before / "
         f"{summary['load_average_1min'][1]:.1f} after"
     )
 

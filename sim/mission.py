@@ -71,6 +71,7 @@ class SimResult:
     sensor_stats: dict[str, dict[str, float]] = field(default_factory=dict)
     oracle_stats: dict[str, dict[str, float]] = field(default_factory=dict)
     navigation_s: float = 0.0  # world, trajectory and navigation simulation
+    worker_cpu_s: float = 0.0  # the part of ``cpu_time_s`` spent in the sensor workers
 
     def summary(self) -> dict[str, Any]:
         """The JSON-plain summary written to ``simulation.json``."""
@@ -81,6 +82,7 @@ class SimResult:
             "dr_final_error_percent_of_distance": round(self.dr_final_error_percent, 4),
             "wall_time_s": round(self.wall_time_s, 2),
             "cpu_time_s": round(self.cpu_time_s, 2),
+            "worker_cpu_time_s": round(self.worker_cpu_s, 2),
             "message_counts": self.message_counts,
             "observation_counts": self.observation_counts,
             "sensor_stats": self.sensor_stats,
@@ -292,6 +294,7 @@ def simulate(config: InfraslamConfig, out_dir: Path, seed: int) -> SimResult:
         if suite is None
         else {n: _rate(s.frames, s.seconds, s.cpu_seconds) for n, s in suite.stats().items()}
     )
+    worker_cpu_s = 0.0 if suite is None else sum(suite.worker_cpu.values())
     result = SimResult(
         out_dir=out_dir,
         mission_path=mission_path,
@@ -303,14 +306,13 @@ def simulate(config: InfraslamConfig, out_dir: Path, seed: int) -> SimResult:
         distance_m=nav.truth.path_length_m(),
         dr_final_error_percent=nav.final_error_percent_of_distance(),
         wall_time_s=time.perf_counter() - started,
-        cpu_time_s=time.process_time()
-        - cpu_started
-        + (0.0 if suite is None else sum(suite.worker_cpu.values())),
+        cpu_time_s=time.process_time() - cpu_started + worker_cpu_s,
         message_counts=dict(sorted(message_counts.items())),
         observation_counts=dict(sorted(observation_counts.items())),
         sensor_stats=stats,
         oracle_stats={name: _rate(*timing) for name, timing in oracle.timing.items()},
         navigation_s=navigation_s,
+        worker_cpu_s=worker_cpu_s,
     )
     atomic_write_json(out_dir / "simulation.json", result.summary())
     return result

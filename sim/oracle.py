@@ -143,11 +143,12 @@ class Oracle:
         self._run_t = [np.linspace(0.0, 1.0, count) for count in counts]
         self._run_bounds = np.concatenate([[0], np.cumsum(counts)]).astype(int)
         self._run_samples = np.concatenate(
-            [
+            [np.zeros((0, 3))]  # a world may have no pipe runs
+            + [
                 run.p0_world + np.outer(t, run.p1_world - run.p0_world)
                 for run, t in zip(self.runs, self._run_t, strict=True)
             ]
-        ).reshape(-1, 3)
+        )
         # Every bore, to tell in one go which runs the sensor is inside.
         self._bores = (
             np.array([run.p0_world for run in self.runs]).reshape(-1, 3),
@@ -256,7 +257,7 @@ class Oracle:
         origin: np.ndarray,
         stamp_ns: int,
     ) -> list[LabelledObservation]:
-        if not cfg.pipes:
+        if not cfg.pipes or not self.runs:
             return []
         out = []
         visible = _fov_mask(

@@ -18,7 +18,7 @@ import tempfile
 import threading
 from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass
-from functools import cache
+from functools import cache, partial
 from pathlib import Path
 from typing import Any
 
@@ -31,8 +31,17 @@ from scipy.spatial.transform import Rotation
 
 from eval.trajectory import Trajectory
 
+try:  # the zstd rosbags compresses with: the standard library's from Python 3.14
+    from compression import zstd
+except ImportError:
+    from backports import zstd
+
 MSG_DIR = Path(__file__).with_name("msgs")
 WRITE_QUEUE_MESSAGES = 64  # messages MissionWriter holds for its writer thread at most
+# zstd level of MissionWriter's chunks. rosbags uses zstd's default, 3; on a simulated mission
+# level 1 takes half the CPU (3.2 s instead of 7 s for the default mission's 1.1 GB) for a
+# file 6 % larger: noisy clouds and sonar images gain little from the slower levels.
+WRITE_ZSTD_LEVEL = 1
 ROS1_SUFFIXES = (".bag",)
 
 
@@ -319,8 +328,14 @@ class MissionWriter:
             raise MissionError(f"{self.path}: MissionWriter writes .mcap files")
         self.typestore = typestore(2)
         self._tmp_root = Path(tempfile.mkdtemp(prefix=".mission-", dir=self._parent()))
-        self._writer = Writer(self._tmp_root / "bag", version=9, storage_plugin=StoragePlugin.MCAP)
-        self._writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
+        try:
+            self._writer = Writer(
+                self._tmp_root / "bag", version=9, storage_plugin=StoragePlugin.MCAP
+            )
+            self._writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
+        except BaseException:
+            self._remove_tmp()
+            raise
         self._connections: dict[str, Any] = {}
         # Messages on their way to the writer thread: a bounded queue (simulated messages are
         # at most about 1 MB each).
@@ -332,8 +347,18 @@ class MissionWriter:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         return self.path.parent
 
+    def _remove_tmp(self) -> None:
+        shutil.rmtree(self._tmp_root, ignore_errors=True)
+
     def __enter__(self) -> MissionWriter:
-        self._writer.open()
+        try:
+            self._writer.open()
+        except BaseException:  # ``__exit__`` is not called: the bag folder goes here
+            self._remove_tmp()
+            raise
+        # rosbags' MCAP storage compresses each chunk with its ``compressor``, at zstd's
+        # default level (rosbags has no setting for it).
+        self._writer.storage.compressor = partial(zstd.compress, level=WRITE_ZSTD_LEVEL)
         self._thread = threading.Thread(target=self._drain, name="mission-writer", daemon=True)
         self._thread.start()
         return self
@@ -388,21 +413,23 @@ class MissionWriter:
             raise MissionError(f"{self.path}: write inside ``with MissionWriter(...)`` only")
         self._queue.put((connection, int(stamp_ns), data))
 
-    def __exit__(self, exc_type: object, exc: object, *_: object) -> None:
+    def __exit__(self, exc_type: object, exc: BaseException | None, *_: object) -> None:
         try:
             if self._thread is not None:
-                if exc_type is not None and self._error is None:
+                if exc is not None and self._error is None:
                     self._error = exc  # the file is dropped: the thread skips what is queued
                 self._queue.put(None)
                 self._thread.join()
                 self._thread = None
             try:
                 self._writer.close()
-            except Exception:
-                if exc_type is None:
-                    self._raise_writer_error()  # the failure the close's own follows from
+            except Exception as error:
+                if exc is not None:  # the ``with`` block's own exception goes on, not this
+                    exc.add_note(f"{self.path}: closing the writer failed too: {error!r}")
+                    return
+                self._raise_writer_error()  # the failure the close's own follows from
                 raise
-            if exc_type is None:
+            if exc is None:
                 self._raise_writer_error()
                 written = sorted((self._tmp_root / "bag").glob("*.mcap"))
                 if len(written) != 1:
@@ -411,7 +438,7 @@ class MissionWriter:
                     )
                 os.replace(written[0], self.path)
         finally:
-            shutil.rmtree(self._tmp_root, ignore_errors=True)
+            self._remove_tmp()
 
 
 # ---------------------------------------------------------------- message helpers

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import gtsam
@@ -219,3 +220,21 @@ def test_codec_refuses_foreign_messages():
     bad = json.dumps({"schema": "infraslam.oracle/1", "observations": [{"type": "blob"}]})
     with pytest.raises(ValueError, match="unknown observation type"):
         decode(bad)
+
+
+def test_a_world_without_pipe_runs_still_gives_point_and_plane_observations(scene):
+    cfg, world, truth = scene
+    # No pipes, so none of the defects that lie inside them either.
+    points = [p for p in world.map.points if "pipe" not in p.attributes]
+    bare_map = dataclasses.replace(world.map, points=points, pipe_runs=[])
+    bare = dataclasses.replace(world, map=bare_map)
+    oracle = Oracle(bare, _clean(), [], stream(0, "oracle"))
+    found = []
+    for sensor in ORACLE_SENSORS:
+        stamps = frame_stamps(oracle.sensor_config(sensor), truth.start_ns, truth.end_ns)[::10]
+        poses = truth.poses_at(stamps) @ cfg.rig.base_T(sensor)
+        for pose, stamp in zip(poses, stamps, strict=True):
+            found += oracle.observe(sensor, pose, int(stamp))
+    kinds = {type(item.observation) for item in found}
+    assert PipeObservation not in kinds
+    assert {PointObservation, PlaneObservation} <= kinds

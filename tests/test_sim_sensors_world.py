@@ -2,13 +2,15 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
 from frontends.observations import PointKind
 from sim.layout import build_world as build_layout
 from sim.sensors.labels import LabelClass
-from sim.sensors.world import build_world
+from sim.sensors.world import SEWER_PREFIX, build_world, unmeshed_world
 from sim.sensors.world_net import panel_frame
 from slam.config import InfraslamConfig
 
@@ -150,3 +152,47 @@ def test_sewer_interior_is_an_oval_tube_with_joints_and_defects(world):
         origin = run.p0_world + s * run.direction_world
         hit = sim_world.scene.cast(origin, (defect.p_world - origin)[None] / radius)
         assert hit.label[0] == LabelClass.DEFECT and hit.instance[0] == defect_index + 1, defect.id
+
+
+def test_inside_sewer_tells_each_bore_apart_from_the_water_around_it():
+    layout = build_layout(InfraslamConfig().sim.world, seed=3)
+    sewer = next(r for r in layout.map.pipe_runs if r.id.startswith(SEWER_PREFIX))
+    shift = np.array([0.0, 5.0, 0.0])  # a second, parallel sewer run beside the first
+    second = dataclasses.replace(
+        sewer, id=f"{sewer.id}-b", p0_world=sewer.p0_world + shift, p1_world=sewer.p1_world + shift
+    )
+    gt_map = dataclasses.replace(layout.map, pipe_runs=[*layout.map.pipe_runs, second])
+    world = unmeshed_world(gt_map)
+    assert len(world.sewer_runs) == 2
+    middle = (sewer.p0_world + sewer.p1_world) / 2
+    radius = sewer.diameter_m / 2
+    side = np.cross(sewer.direction_world, [0.0, 0.0, 1.0])
+    side /= np.linalg.norm(side)
+    points = np.array(
+        [
+            middle,  # on the first axis
+            middle + shift,  # on the second
+            middle + 0.9 * radius * side,  # inside, near the wall
+            middle + 1.1 * radius * side,  # just outside the wall
+            middle + shift / 2,  # between the two runs
+            sewer.p0_world - 0.1 * sewer.direction_world,  # beyond the mouth
+        ]
+    )
+    assert world.inside_sewer(points).tolist() == [True, True, True, False, False, False]
+    assert world.inside_sewer(middle).tolist() == [True]
+    assert not unmeshed_world(dataclasses.replace(gt_map, pipe_runs=[])).inside_sewer(points).any()
+
+
+def test_misses_are_unlabelled_and_hits_face_the_sensor_in_one_batch(world):
+    _, layout, sim_world = world
+    run = layout.map.pipe_runs[0]
+    above = (run.p0_world + run.p1_world) / 2 + [0.0, 0.0, 2.0]
+    directions = np.array([DOWN, -DOWN, DOWN, -DOWN])  # hits and misses interleaved
+    hits = sim_world.scene.cast(above, directions)
+    assert hits.hit.tolist() == [True, False, True, False]
+    assert hits.label.tolist() == [LabelClass.PIPE, LabelClass.NONE] * 2
+    assert hits.instance[1] == hits.instance[3] == 0 and hits.instance[0] > 0
+    assert np.isinf(hits.t[1::2]).all()
+    assert np.isnan(hits.points[1::2]).all() and np.isnan(hits.normals[1::2]).all()
+    np.testing.assert_allclose(hits.points[0::2], above + np.outer(hits.t[0::2], DOWN))
+    assert np.all(hits.normals[0::2] @ DOWN < 0.0)  # towards the sensor above

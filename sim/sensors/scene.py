@@ -70,8 +70,9 @@ class LabelledScene:
         self._instances.append(np.broadcast_to(np.asarray(instance, np.uint32), (n,)).copy())
         self.n_triangles += n
         self._offsets = np.cumsum([0] + [len(lab) for lab in self._labels])
-        self._label_table = np.concatenate(self._labels)
-        self._instance_table = np.concatenate(self._instances)
+        # One entry past the last triangle for the misses: class NONE, instance 0.
+        self._label_table = np.concatenate([*self._labels, np.zeros(1, np.uint8)])
+        self._instance_table = np.concatenate([*self._instances, np.zeros(1, np.uint32)])
 
     @property
     def empty(self) -> bool:
@@ -90,29 +91,33 @@ class LabelledScene:
             )
         import open3d as o3d
 
-        rays = o3d.core.Tensor(np.concatenate([origins, directions], axis=1))
-        result = self._scene.cast_rays(rays, nthreads=self._threads)
-        t = result["t_hit"].numpy()
+        rays = np.empty((n, 6), np.float32)
+        rays[:, :3] = origins
+        rays[:, 3:] = directions
+        result = self._scene.cast_rays(o3d.core.Tensor.from_numpy(rays), nthreads=self._threads)
+        t = result["t_hit"].numpy().astype(np.float64)
         hit = np.isfinite(t)
-        # Misses carry INVALID_ID; point them at triangle 0 and mask the labels afterwards
-        # (cheaper than boolean-indexing every array).
-        geometry = np.where(hit, result["geometry_ids"].numpy(), 0)
-        primitive = np.where(hit, result["primitive_ids"].numpy(), 0)
-        index = self._offsets[geometry] + primitive
-        label = np.where(hit, self._label_table[index], 0).astype(np.uint8)
-        instance = np.where(hit, self._instance_table[index], 0).astype(np.uint32)
+        # Misses carry INVALID_ID: they index the tables' last entry (class NONE, instance 0).
+        index = np.where(
+            hit,
+            self._offsets[np.where(hit, result["geometry_ids"].numpy(), 0)]
+            + result["primitive_ids"].numpy(),
+            self.n_triangles,
+        )
+        label = self._label_table[index]
+        instance = self._instance_table[index]
         normals = result["primitive_normals"].numpy()
-        # Triangle winding is arbitrary: face every normal towards the sensor.
-        facing = np.where(np.einsum("ij,ij->i", normals, directions) > 0.0, -1.0, 1.0)
+        # Triangle winding is arbitrary: face every normal towards the sensor (misses: nan).
+        facing = np.where(
+            np.einsum("ij,ij->i", normals, directions) > 0.0, np.float32(-1.0), np.float32(1.0)
+        )
         facing[~hit] = np.nan
-        t = t.astype(np.float64)
-        # Coordinate by coordinate (see ``occluded``), into (N, 3) arrays.
+        # Coordinate by coordinate (see ``occluded``), into (N, 3) arrays; misses at nan.
+        t_hit = np.where(hit, t, np.nan)
         points = np.empty((n, 3))
-        with np.errstate(invalid="ignore"):
-            np.multiply(directions.T, t, out=points.T)
+        np.multiply(directions.T, t_hit, out=points.T)
         points.T[...] += origins.T
-        points[~hit] = np.nan
-        np.multiply(normals.T, facing.astype(np.float32), out=normals.T)
+        np.multiply(normals.T, facing, out=normals.T)
         return RayHits(t, points, normals, label, instance)
 
     def occluded(self, points: np.ndarray, targets: np.ndarray, margin: float = 1e-3) -> np.ndarray:

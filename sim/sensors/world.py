@@ -8,12 +8,13 @@ its mouth sees the seabed, as they would in the water.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
 from landmarks.types import LandmarkMap, PipeRun
 from sim.config import WorldConfig
-from sim.layout import Seabed, inside_pipe
+from sim.layout import Seabed, inside_bores
 from sim.sensors.config import WorldMeshConfig
 from sim.sensors.labels import LabelClass
 from sim.sensors.meshes import Mesh, ellipsoid, grid_triangles
@@ -33,13 +34,23 @@ class SimWorld:
     gt_map: LandmarkMap
     sewer_runs: list[int]  # indices into gt_map.pipe_runs
 
+    @cached_property
+    def _sewer_bores(self) -> tuple[np.ndarray, ...]:
+        """The sewer bores stacked for ``inside_bores``: starts and unit axes (K, 3), lengths
+        and radii (K,)."""
+        runs = [self.gt_map.pipe_runs[i] for i in self.sewer_runs]
+        return (
+            np.array([run.p0_world for run in runs], float).reshape(-1, 3),
+            np.array([run.direction_world for run in runs], float).reshape(-1, 3),
+            np.array([run.length_m for run in runs], float),
+            np.array([run.diameter_m / 2 for run in runs], float),
+        )
+
     def inside_sewer(self, p_world: np.ndarray) -> np.ndarray:
         """Mask of the points (N, 3) inside the bore of a sewer run."""
-        p_world = np.atleast_2d(p_world)
-        inside = np.zeros(len(p_world), bool)
-        for i in self.sewer_runs:
-            inside |= inside_pipe(self.gt_map.pipe_runs[i], p_world)
-        return inside
+        p_world = np.atleast_2d(np.asarray(p_world, float))
+        # Every point against every bore in one go: (N, 1, 3) against (K, 3).
+        return inside_bores(*self._sewer_bores, p_world[:, None, :]).any(axis=1)
 
 
 def sewer_run_indices(gt_map: LandmarkMap) -> list[int]:
