@@ -3,15 +3,17 @@ segmentation mode (geometric; learned and both when the network's weights exist)
 
 Held-out simulated set (default): clouds of simulator worlds never used in training, with a
 shifted appearance (``frontends.stereo_dataset``, test split, as seed 000's T_EXTRA): point
-2mF1 and instance F1 (seed 000 eq. 1-5) and the IEA errors of seed 000 table 5 (pipe length and
-direction, elbow and connection positions, valve position and direction, valve type) against
-what seed 000's annotators drew: the visible part of every true run (runs meeting in line at a
-node with nothing else seen there are one pipe, and a run is cut where its labelled points
-leave a gap wider than the union distance), the elbows and connections where visible runs meet,
-the true valves. ``gt_segmentation`` holds the same figures of the IEA alone, run on the true
-labels: seed 000's table 5 scores its IEA against information annotated on the segmentation it
-was given, so that is the column its targets compare with; the top-level figures are of the
-whole frontend. ``--sim MISSION_DIR`` scores a mission written by ``infraslam simulate`` (stereo
+2mF1 and instance F1 (seed 000 eq. 1-5; instances, as seed 000 scores them, are one clustering
+of the predicted labels after the IEA and of the true labels, each valve one instance) and the
+IEA errors of seed 000 table 5 (pipe length and direction, elbow and connection positions,
+valve position and direction, valve type) against what seed 000's annotators drew: the
+visible part of every true run (runs meeting in line at a node with nothing else seen there
+are one pipe, and a run is cut where its labelled points leave a gap wider than the union
+distance), the elbows and connections where visible runs meet, the true valves.
+``gt_segmentation`` holds the same figures of the IEA alone, run on the true labels: seed
+000's table 5 scores its IEA against information annotated on the segmentation it was given,
+so that is the column its targets compare with; the top-level figures are of the whole
+frontend. ``--sim MISSION_DIR`` scores a mission written by ``infraslam simulate`` (stereo
 clouds and ``/sim/labels/stereo``) instead.
 
 Real data (``../shared/data/real/stereo_uib``, when present): per frame the pipe instances,
@@ -169,13 +171,23 @@ def frame_scores(extractions: list, kept_samples: list, cfg: StereoConfig) -> di
     true_class: dict[int, str] = {}
     for frame, (extraction, (xyz, gt_class, sample)) in enumerate(
             zip(extractions, kept_samples, strict=True)):
-        predicted.append(names[extraction.point_labels()])
+        point_class = extraction.point_labels()
+        predicted.append(names[point_class])
         truth.append(names[gt_class])
-        # Instance ids unique over frames: frame * 10^6 + id.
-        inst = extraction.instances
-        pred_inst.append(np.where(inst >= 0, frame * 10**6 + inst, -1))
-        for k, cls in extraction.instance_class.items():
-            pred_class[frame * 10**6 + k] = str(names[cls])
+        # Instances as seed 000 scores them: one clustering of the predicted and of the true
+        # labels (the IEA's own instances join pieces of one pipe across matching gaps, which
+        # the clustering of the true labels keeps apart); the IEA's valves, each one instance
+        # (its handle apart from its body), as the true valves below. Instance ids unique over
+        # frames: frame * 10^6 + id.
+        pred_id = np.full(len(point_class), -1, np.int64)
+        for members in region_grow(xyz, np.flatnonzero(point_class == PIPE), cfg,
+                                   cfg.min_pipe_points):
+            pred_id[members] = frame * 10**6 + len(pred_class)
+            pred_class[int(pred_id[members[0]])] = "pipe"
+        for valve in extraction.valves:
+            pred_id[extraction.instances == valve.instance] = frame * 10**6 + len(pred_class)
+            pred_class[frame * 10**6 + len(pred_class)] = "valve"
+        pred_inst.append(pred_id)
         # True instances as seed 000 forms them: the same clustering on the true labels;
         # clusters of one true valve (its handle apart from its body) are that one valve.
         gt_id = np.full(len(gt_class), -1, np.int64)

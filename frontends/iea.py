@@ -6,10 +6,10 @@ Steps (defaults from the authors' public code, see ``StereoConfig``):
    points, valves > 30);
 2. every valve takes the pipe points within 0.1 m of its centre (its body often looks like a
    pipe);
-3. valve type and orientation: registration against the 2-way / 3-way valve models from 32 yaw
-   starts (ICP threshold 0.015 m for a 6 cm pipe, fitness >= 0.4); a valve that registers worse
-   is dropped and its points go back to their pipes; the type is then read from the cloud: a
-   pipe leaving the registered valve square to its flow axis makes it 3-way;
+3. valve type and orientation: registration against the 2-way / 3-way valve models (scaled
+   to the widest pipe the valve touches) from 32 yaw starts (ICP threshold 0.015 m for a 6 cm
+   pipe, fitness >= 0.4); a valve that registers worse is dropped and its points go back to
+   their pipes, as do the points it took beyond its body along the pipe;
 4. pipe skeletons: each pipe instance voxelised (0.008 m for a 6 cm pipe, coarser in
    proportion on wider ones) and flattened into its plane, closed (6x6) and opened (2x2),
    thinned; chains of >= 8 voxels between ends and junctions; junctions are connections
@@ -20,12 +20,16 @@ Steps (defaults from the authors' public code, see ``StereoConfig``):
    the principal axis of its points; an instance too short for a chain is one run;
 6. runs of one pipe (across instances too) whose ends are within 0.15 m and directions within
    15 degrees are one run (a piece too short to have a direction joins a run whose axis runs
-   through it), lengthened over clusters too small for instances that lie in line; then cut
-   again at valves and at tees (junctions where runs of two directions meet, and runs ending on
-   another's side); elbows and tees moved to where the runs' axes meet;
-7. each straight run: its axis (a cylinder fit to its points), length, grip point;
+   through it), lengthened over clusters too small for instances that lie in line (and united
+   again where they now meet); then cut again at valves and at tees (junctions where runs of
+   two directions meet, and runs ending on another's side); elbows and tees moved to where
+   the runs' axes meet (an elbow no two runs of two directions reach is dropped); run ends at
+   an elbow or tee taken to it, free ends to where the pipe's points along the axis stop;
+7. each straight run: its axis (the segmentation's cylinder, else a circle as wide as the
+   points' silhouette fitted to them), length, grip point;
 8. valve direction refined from the pipes near it (one pipe: its direction; two or three with
-   two parallel: theirs; three pipes: a 3-way valve).
+   two parallel: theirs); three pipes make a 3-way valve, else the type is read from the cloud:
+   a pipe leaving the valve square to its refined axis makes it 3-way.
 """
 
 from __future__ import annotations
@@ -52,9 +56,10 @@ from frontends.segmentation import (
     shell_tolerance,
 )
 from frontends.skeleton import bends, flatten, prune, skeleton_chains, thin
-from frontends.valve_models import VALVE_TYPES, load_valve_model
+from frontends.valve_models import VALVE_TYPES, load_valve_model, valve_model_points
 
 REFERENCE_DIAMETER_M = 0.06  # pipe diameter the seed's 0.015 m ICP threshold was set for
+VALVE_HALF_LENGTH = 1.0  # a valve body's reach along its flow axis, in pipe diameters (models)
 
 
 @dataclass
@@ -93,6 +98,7 @@ class Valve3D:
     rmse_m: float
     points: np.ndarray  # indices into the cloud
     instance: int = -1  # its instance id in ``Extraction.instances``
+    diameter_m: float = 0.0  # of the pipe it sits on (its model's scale)
 
 
 @dataclass
@@ -161,7 +167,7 @@ def register_valve(
 
     Every model, scaled to ``diameter``, starts at the points' centroid with its stem along
     ``up`` at each of the yaw steps; all starts are scored by their fraction of model points
-    within the threshold, and ICP refines the best few (scoring every start by ICP as the seed
+    within the threshold, and ICP refines each model's best (scoring every start by ICP as the seed
     does costs 64 ICP runs a valve for the same answer).
     """
     import open3d as o3d
@@ -188,17 +194,19 @@ def register_valve(
             transform = np.eye(4)
             transform[:3, :3], transform[:3, 3] = rotation, translation
             starts.append((float(score), valve_type, transform))
-    starts.sort(key=lambda s: -s[0])
+    # The best start of each model: the models differ only in the 3-way port, so the best two
+    # starts overall are often one model at two yaws and the other model never gets refined.
+    starts = [max((s for s in starts if s[1] == t), key=lambda s: s[0]) for t in VALVE_TYPES]
     target = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
     best = ("2way", np.eye(4), 0.0, np.inf)
-    for _, valve_type, transform in starts[:2]:
+    for _, valve_type, transform in starts:
         source = o3d.geometry.PointCloud(  # half the model: the same fit at half the cost
             o3d.utility.Vector3dVector(load_valve_model(valve_type)[::2] * diameter)
         )
         result = o3d.pipelines.registration.registration_icp(
             source, target, threshold, transform,
             o3d.pipelines.registration.TransformationEstimationPointToPoint(),
-            o3d.pipelines.registration.ICPConvergenceCriteria(max_iteration=15),
+            o3d.pipelines.registration.ICPConvergenceCriteria(max_iteration=40),
         )
         # Two-sided fitness: the model must explain the valve-labelled points as well as they
         # the model, or any blob larger than a valve (a rock by a pipe) would score high.
@@ -216,24 +224,28 @@ def register_valve(
 
 def _axis_of(points: np.ndarray, direction: np.ndarray, cfg: StereoConfig,
              radius: float | None = None):
-    """Axis line (point, direction) and diameter of a straight run's points: a circle fit in
-    the plane square to ``direction`` (the visible points lie on the top of the pipe), with
-    the radius fixed when one is known (a narrow visible arc fixes it poorly)."""
+    """Axis line (point, direction) and diameter of a straight run's points: a circle of the
+    given radius, else of the run's visible width, fitted in the plane square to ``direction``
+    (the visible points lie on the top of the pipe, a narrow noisy arc: a free circle fit reads
+    its radius 15 % off, the silhouette's width 4 %)."""
     centroid = points.mean(0)
+    r_min, r_max = cfg.pipe_radius_range_m
+    ray = centroid / np.linalg.norm(centroid)
+    across = _cross(direction, ray)
+    across /= max(np.linalg.norm(across), 1e-12)
+    if radius is None:
+        # A downward rig samples the image evenly, so the points spread evenly across the
+        # silhouette (one diameter wide): its 5-95 % span is 0.9 of the diameter.
+        spread = np.percentile((points - centroid) @ across, [5.0, 95.0])
+        radius = float(np.clip((spread[1] - spread[0]) / 1.8, r_min, r_max))
+    if len(points) < 6:
+        return centroid + (2.0 / np.pi) * radius * ray, direction, 2.0 * radius
     u, v = _basis(direction)
     q = np.c_[(points - centroid) @ u, (points - centroid) @ v]
-    r_min, r_max = (radius, radius) if radius else cfg.pipe_radius_range_m
-    if len(q) < 6:
-        return centroid, direction, 2.0 * r_min
-    centre, radius = _fit_circle(q, r_min, r_max)
+    centre, radius = _fit_circle(q, radius, radius)
     if np.linalg.norm(centre) > radius:
         # The centroid of any arc lies inside its circle: the fit ran off (a flat or narrow
-        # arc). Take the arc's width for the diameter, the axis behind its centroid.
-        ray = centroid / np.linalg.norm(centroid)
-        across = _cross(direction, ray)
-        across /= max(np.linalg.norm(across), 1e-12)
-        radius = float(np.clip(np.ptp((points - centroid) @ across) / 2.0, r_min, r_max))
-        # The centroid of a half circle's arc is 2r/pi from its centre.
+        # arc). The centroid of a half circle's arc is 2r/pi from its centre.
         return centroid + (2.0 / np.pi) * radius * ray, direction, 2.0 * radius
     # The axis lies on the far side of the visible surface from the sensor.
     point = centroid + centre[0] * u + centre[1] * v
@@ -352,20 +364,24 @@ def _straight_cuts(chain3d: np.ndarray, cuts: list[int], tolerance: float, min_l
     return out
 
 
-def _valve_type_from_ports(tree: cKDTree, sensor_T_valve: np.ndarray, diameter: float) -> str:
-    """3-way when a pipe leaves the registered valve square to its flow axis (either side:
-    the surface of a pipe's top, half a diameter above the axis, 1.1-1.5 diameters out), else
-    2-way. The models differ only in a short port stub, too small to tell them apart by
-    registration alone; the pipe on the third port is not."""
-    centre, side, up = sensor_T_valve[:3, 3], sensor_T_valve[:3, 1], sensor_T_valve[:3, 2]
-    side, up = side / np.linalg.norm(side), up / np.linalg.norm(up)
+def _valve_type_from_ports(tree: cKDTree, centre: np.ndarray, axis: np.ndarray,
+                           diameter: float) -> tuple[str, float]:
+    """3-way when a pipe leaves the valve at ``centre`` square to its flow ``axis`` (either
+    side: the surface of a pipe's top, half a diameter above the axis towards the sensor,
+    1.1-1.5 diameters out), else 2-way; and the side of that pipe: +1 along the valve frame's
+    y (up x axis), else -1. The models differ only in a short port stub, too small to tell them
+    apart by registration alone; the pipe on the third port is not."""
+    up = -centre - (-centre @ axis) * axis
+    up /= np.linalg.norm(up)
+    side = _cross(up, axis)
+    side /= np.linalg.norm(side)
     for sign in (1.0, -1.0):
         probes = centre + np.outer(np.array([1.1, 1.3, 1.5]) * diameter, sign * side) \
             + 0.5 * diameter * up
         dist, _ = tree.query(probes, distance_upper_bound=0.3 * diameter)
         if np.isfinite(dist).sum() >= 2:
-            return "3way"
-    return "2way"
+            return "3way", sign
+    return "2way", 1.0
 
 
 def _merge_close(xyz: np.ndarray, sets: list[np.ndarray], radius: float) -> list[np.ndarray]:
@@ -465,6 +481,11 @@ def unite_runs(runs: list[PipeRun3D], cfg: StereoConfig) -> list[PipeRun3D]:
                 if not stub and abs(a.direction @ b.direction) < cos_max:
                     continue
                 gap = min(np.linalg.norm(p - q) for p in (a.p0, a.p1) for q in (b.p0, b.p1))
+                # Pieces that overlap along the axis (two skeleton chains of one pipe meeting
+                # a branch's junction each run on past it) are no gap apart.
+                t = (np.array([shorter.p0, shorter.p1]) - longer.p0) @ longer.direction
+                if t.max() > 0.0 and t.min() < longer.length_m:
+                    gap = 0.0
                 if gap > cfg.union_distance_m:
                     continue
                 # Also collinear: where they meet, the shorter one's end lies on the longer
@@ -506,11 +527,13 @@ def _on_a_pipe(valve: Valve3D, runs: list[PipeRun3D], cfg: StereoConfig) -> bool
     return False
 
 
-def refine_valve(valve: Valve3D, runs: list[PipeRun3D], cfg: StereoConfig) -> None:
-    """Seed 000's valve refinement from the pipes near its centre (in place)."""
+def refine_valve(valve: Valve3D, runs: list[PipeRun3D], tree: cKDTree,
+                 cfg: StereoConfig) -> None:
+    """Seed 000's valve refinement from the pipes near its centre (in place), then its type:
+    3-way with three pipes near, else by the pipe on a third port (``tree``: see
+    :func:`_valve_type_from_ports`) square to the refined axis (the registered one can be a
+    quarter turn off, pulled by a closed valve's lever)."""
     near = _near_runs(valve.centre, runs, cfg.valve_pipe_search_m)
-    if not near:
-        return
     cos_parallel = np.cos(np.radians(cfg.union_angle_deg))
     axis = None
     if len(near) == 1:
@@ -519,11 +542,12 @@ def refine_valve(valve: Valve3D, runs: list[PipeRun3D], cfg: StereoConfig) -> No
         for i in range(len(near)):
             for j in range(i + 1, len(near)):
                 if abs(near[i].direction @ near[j].direction) > cos_parallel:
-                    axis = near[i].direction
-    if len(near) >= 3:
-        valve.valve_type = "3way"
+                    # The longer of the two fixes the direction better.
+                    axis = max(near[i], near[j], key=lambda r: r.length_m).direction
     if axis is not None:
         valve.axis = axis if axis @ valve.axis >= 0 else -axis
+    valve.valve_type = "3way" if len(near) >= 3 else _valve_type_from_ports(
+        tree, valve.centre, valve.axis, valve.diameter_m)[0]
 
 
 def _branches(centre: np.ndarray, runs: list[PipeRun3D], cfg: StereoConfig,
@@ -537,11 +561,12 @@ def _branches(centre: np.ndarray, runs: list[PipeRun3D], cfg: StereoConfig,
 
 def _on_axes(point: np.ndarray, runs: list[PipeRun3D], cfg: StereoConfig,
              cos_parallel: float) -> np.ndarray:
-    """Where the axes of two non-parallel runs near ``point`` meet (the middle of their common
-    perpendicular, when the axes pass within a diameter of each other): a fitting's centre is
-    on the pipe axes, a skeleton point on the visible surface. ``point`` itself when no two
-    runs meet near it."""
-    best, best_shift = point, np.inf
+    """Where the axes of non-parallel runs near ``point`` meet (the middle of each pair's
+    common perpendicular, when the axes pass within a diameter of each other; the mean over the
+    pairs: at a tee the through pipe's two halves each meet the branch, and each half's axis
+    is fitted apart): a fitting's centre is on the pipe axes, a skeleton point on the visible
+    surface. ``point`` itself when no two runs meet near it."""
+    meets = []
     for a, b in itertools.combinations(_near_runs(point, runs, cfg.union_distance_m), 2):
         c = a.direction @ b.direction
         if abs(c) >= cos_parallel:
@@ -551,11 +576,10 @@ def _on_axes(point: np.ndarray, runs: list[PipeRun3D], cfg: StereoConfig,
         on_a = a.p0 + (c * e - d) / (1.0 - c * c) * a.direction
         on_b = b.p0 + (e - c * d) / (1.0 - c * c) * b.direction
         meet = 0.5 * (on_a + on_b)
-        shift = np.linalg.norm(meet - point)
         reach = max(a.diameter_m, b.diameter_m)
-        if np.linalg.norm(on_a - on_b) < reach and shift < min(best_shift, 2.0 * reach):
-            best, best_shift = meet, shift
-    return best
+        if np.linalg.norm(on_a - on_b) < reach and np.linalg.norm(meet - point) < 2.0 * reach:
+            meets.append(meet)
+    return np.mean(meets, axis=0) if meets else point
 
 
 def _side_contacts(runs: list[PipeRun3D], cfg: StereoConfig,
@@ -609,26 +633,80 @@ def _seen(tree: cKDTree, probe: np.ndarray, cfg: StereoConfig) -> bool:
     return bool(np.min(dist) < 2.0 * cfg.grow_radius_m)
 
 
-def _classify_ends(runs, valves, elbows, tees, tree, cfg) -> list[np.ndarray]:
-    """Label each run end (elbow, tee, valve, a real end, or cut by the view) in place;
-    returns the real pipe ends. ``tree``: see :func:`_seen` (None only without runs)."""
+def _classify_ends(runs, valves, elbows, tees, pipe_xyz, tree, cfg) -> list[np.ndarray]:
+    """Label each run end (elbow, tee, valve, a real end, or cut by the view) in place, take
+    an elbow or tee end to the joint and a free end to where the pipe points ``pipe_xyz`` stop
+    along the axis; returns the real pipe ends. ``tree``: see :func:`_seen` (None only without
+    runs)."""
     pipe_ends: list[np.ndarray] = []
+    joints = [(e, "elbow") for e in elbows] + [(t, "tee") for t in tees]
+    # A fitting's sockets (pipe in seed 000's labels) reach 0.9 of the widest joined pipe's
+    # diameter along each run: a narrow branch's own points stop that far short of the joint.
+    widest = [max((r.diameter_m for r in _near_runs(point, runs, cfg.union_distance_m)),
+                  default=0.0) for point, _ in joints]
     for run in runs:
-        for k, (end, outward) in enumerate(((run.p0, -run.direction), (run.p1, run.direction))):
+        for k in (0, 1):
+            end = run.p1 if k else run.p0
             near = max(cfg.union_distance_m, run.diameter_m)
+            snapped = _joint_end(run, k, joints, widest, near)
             if any(np.linalg.norm(end - v.centre) < near + run.diameter_m for v in valves):
                 run.ends[k] = "valve"
-            elif any(np.linalg.norm(end - e) < near for e in elbows):
-                run.ends[k] = "elbow"
-            elif any(np.linalg.norm(end - t) < near for t in tees):
-                run.ends[k] = "tee"
+                continue
+            if snapped is not None:
+                # The run's straight portion goes on up to the joint (its socket is pipe).
+                run.ends[k], end = snapped[1], snapped[0]
             else:
+                end = _free_end(run, k, pipe_xyz, cfg)
                 # The cloud goes on beyond the end (seabed seen there): the pipe really ends.
                 # Nothing beyond: the view cut it.
+                outward = run.direction if k else -run.direction
                 if _seen(tree, end + outward * 2.0 * run.diameter_m, cfg):
                     run.ends[k] = "end"
                     pipe_ends.append(end.copy())
+            if k:
+                run.p1 = end
+            else:
+                run.p0 = end
     return pipe_ends
+
+
+def _free_end(run: PipeRun3D, k: int, pipe_xyz: np.ndarray, cfg: StereoConfig) -> np.ndarray:
+    """Run end ``k`` moved to where the pipe points on its axis (within three quarters of a
+    diameter) stop: from the last of them inside the run, on over those beyond with no gap
+    wider than the union distance (the gap the union bridges). A skeleton chain stops short of
+    an end by the thinning, and points smeared off the pipe at the view's edge stretch a
+    chain's points past it."""
+    rel = pipe_xyz - run.p0
+    t = rel @ run.direction
+    on = np.einsum("ij,ij->i", rel, rel) - t * t < (0.75 * run.diameter_m) ** 2
+    t = t[on] if k else run.length_m - t[on]  # distance from the other end, along the run
+    inside = t[(t >= 0.5 * run.length_m) & (t <= run.length_m)]
+    if len(inside) == 0:
+        return (run.p1 if k else run.p0).copy()
+    beyond = np.sort(t[t > inside.max()])
+    steps = np.diff(np.r_[inside.max(), beyond])
+    gaps = steps > cfg.union_distance_m
+    reach = beyond[: int(np.argmax(gaps))] if gaps.any() else beyond
+    stop = reach[-1] if len(reach) else inside.max()
+    return run.p0 + stop * run.direction if k else run.p1 - stop * run.direction
+
+
+def _joint_end(run: PipeRun3D, k: int, joints: list[tuple[np.ndarray, str]],
+               widest: list[float], near: float) -> tuple[np.ndarray, str] | None:
+    """The point on ``run``'s axis at the joint (elbow or tee) its end ``k`` meets, and the
+    joint's kind: the nearest joint within ``near`` (plus half the widest pipe there) of the
+    end, on the run's axis line (within a diameter) and not inside the run."""
+    end = run.p1 if k else run.p0
+    best, best_dist = None, np.inf
+    for (point, kind), width in zip(joints, widest, strict=True):
+        dist = np.linalg.norm(end - point)
+        t = (point - run.p0) @ run.direction
+        foot = run.p0 + t * run.direction
+        inside = run.diameter_m < t < run.length_m - run.diameter_m
+        if (dist < min(best_dist, near + 0.5 * width) and not inside
+                and np.linalg.norm(point - foot) < max(run.diameter_m, 0.5 * width)):
+            best, best_dist = (foot, kind), dist
+    return best
 
 
 def _instance_cylinder(points: np.ndarray, cylinders: Sequence[Cylinder], cfg) -> Cylinder | None:
@@ -673,19 +751,25 @@ def extract(
     pipe_diameter: dict[int, float] = {}  # per pipe instance, fitted once
 
     def diameter_at(members: np.ndarray) -> float:
-        # The pipe a valve sits on: within the search radius of its points (from the centre,
-        # the body of a valve on a wide pipe hides the pipe beyond the radius).
+        # The pipes a valve sits on: within the search radius of its points (from the centre,
+        # the body of a valve on a wide pipe hides the pipe beyond the radius). Its body is
+        # sized for the widest of them (a 3-way valve's branch may be narrower).
         points = xyz[members[:: max(1, len(members) // 200)]]
-        near = next((k for k, tree in enumerate(pipe_tree) if np.isfinite(
-            tree.query(points, distance_upper_bound=cfg.valve_pipe_search_m)[0]).any()), None)
-        if near is None:
+        near = [k for k, tree in enumerate(pipe_tree) if np.isfinite(
+            tree.query(points, distance_upper_bound=cfg.valve_pipe_search_m)[0]).any()]
+        if not near:
             return cfg.default_pipe_diameter_m
-        if near not in pipe_diameter:
-            pipe_diameter[near] = _instance_diameter(xyz[pipes[near]], cfg, fitted[near])
-        return pipe_diameter[near]
+        for k in near:
+            if k not in pipe_diameter:
+                pipe_diameter[k] = _instance_diameter(xyz[pipes[k]], cfg, fitted[k])
+        return max(pipe_diameter[k] for k in near)
 
     clusters = region_grow(xyz, np.flatnonzero(labels == VALVE), cfg, cfg.min_valve_points)
-    cloud_tree = cKDTree(xyz[downsample(xyz, cfg.grow_radius_m / 2.0)]) if clusters else None
+    # A third port's pipe is labelled pipe: probing the labelled points alone, a rock or the
+    # seabed rising beside a 2-way valve is no port.
+    labelled = xyz[labels > 0]
+    cloud_tree = cKDTree(labelled[downsample(labelled, cfg.grow_radius_m / 2.0)]) if clusters \
+        else None
     largest = max((diameter_at(m) for m in clusters), default=0.0)
     # A valve's body and handle can come apart in the segmentation; two valves are never
     # closer than a valve's length (1.5 pipe diameters from the centre either way).
@@ -704,22 +788,27 @@ def extract(
                                                               xyz[members])
         if fitness < cfg.valve_min_fitness:
             continue  # dropped: its stolen points stay with their pipes
-        # The registered model says where the valve is: the points on it join (its body's
-        # flanks often fall outside the steal radius or sit under the pipe label).
-        model = load_valve_model(valve_type) * diameter @ transform[:3, :3].T + transform[:3, 3]
+        axis = transform[:3, 0] / np.linalg.norm(transform[:3, 0])
+        valve_type, port_side = _valve_type_from_ports(cloud_tree, transform[:3, 3], axis,
+                                                       diameter)
+        # The registered model (with its third port where the pipe leaves) says where the
+        # valve is: the points on it join (its body's flanks often fall outside the steal
+        # radius or sit under the pipe label); pipe points taken beyond its body along the flow
+        # axis (a steal radius longer than the body, on a narrow pipe) go back to their pipes.
+        model = valve_model_points(valve_type, port_side) * diameter @ transform[:3, :3].T \
+            + transform[:3, 3]
         near_centre = np.flatnonzero(from_centre < 2.0 * diameter)
         gap, _ = cKDTree(model).query(xyz[near_centre], distance_upper_bound=threshold_voxel(
             diameter, cfg) * 3.0)
-        points = np.union1d(points, near_centre[np.isfinite(gap)])
+        body = np.abs((xyz[stolen] - transform[:3, 3]) @ axis) <= VALVE_HALF_LENGTH * diameter
+        points = np.union1d(np.union1d(members, stolen[body]), near_centre[np.isfinite(gap)])
         vid = len(pipes) + len(valves)
         instances[points] = vid
         instance_class[vid] = VALVE
-        axis = transform[:3, 0] / np.linalg.norm(transform[:3, 0])
-        valve_type = _valve_type_from_ports(cloud_tree, transform, diameter)
         # The model's origin is the valve centre on the pipe axis; the mean of the points
         # (the seed's centre) sits on the visible top instead.
         valves.append(Valve3D(transform[:3, 3].copy(), axis, valve_type, fitness, rmse, points,
-                              vid))
+                              vid, diameter))
     runs, elbows, tees = [], [], []
     for k in range(len(pipes)):
         members = np.flatnonzero(instances == k)
@@ -739,8 +828,9 @@ def extract(
         tees += t
     # Pieces shorter than a pipe run may be (the segmentation's bound) left after the union
     # are skeleton loops and spurs at elbows and junctions.
-    runs = [r for r in _lengthened(unite_runs(runs, cfg), [xyz[m] for m in crumbs], cfg)
-            if r.length_m >= cfg.min_length_diameters * r.diameter_m]
+    # Lengthened runs of one sparse pipe (crumbs between its pieces) may now meet: unite again.
+    runs = unite_runs(_lengthened(unite_runs(runs, cfg), [xyz[m] for m in crumbs], cfg), cfg)
+    runs = [r for r in runs if r.length_m >= cfg.min_length_diameters * r.diameter_m]
     # A valve sits on a pipe: one registered off every run's axis is clutter by a pipe (a
     # rock); its points go back to their pipes.
     if runs:
@@ -751,23 +841,33 @@ def extract(
             del instance_class[valve.instance]
         valves = list(itertools.compress(valves, on_pipe))
     for valve in valves:
-        refine_valve(valve, runs, cfg)
+        refine_valve(valve, runs, cloud_tree, cfg)
     # A skeleton junction on a straight pipe (a ragged outline) is no tee: only one that
     # runs of two directions meet at is; so is a run ending on another's side (the branch is
     # often an instance of its own, apart from the socket).
     cos_parallel = np.cos(np.radians(cfg.union_angle_deg))
     tees = _merge_points([t for t in tees if _branches(t, runs, cfg, cos_parallel)]
                          + _side_contacts(runs, cfg, cos_parallel), cfg.grow_radius_m)
-    elbows = [_on_axes(e, runs, cfg, cos_parallel) for e in elbows]
-    tees = [_on_axes(t, runs, cfg, cos_parallel) for t in tees]
+    # Moved onto the axes, tees found apart (a skeleton junction and a side contact) meet; an
+    # elbow there is that tee; an elbow no two runs of two directions reach is a bend of a
+    # skeleton chain along one straight pipe (sparse points, a ragged outline).
+    tees = _merge_points([_on_axes(t, runs, cfg, cos_parallel) for t in tees], cfg.grow_radius_m)
+    elbows = [e for e in (_on_axes(e, runs, cfg, cos_parallel) for e in elbows)
+              if _branches(e, runs, cfg, cos_parallel)
+              and all(np.linalg.norm(e - t) > cfg.union_distance_m for t in tees)]
     # A valve's body is no pipe (one diameter either side of its centre); a tee's socket is,
     # up to the centre, as the fittings are in seed 000's labels.
-    runs = _cut_at_joints(runs, [(v.centre, 1.0) for v in valves] + [(t, 0.0) for t in tees])
+    runs = _cut_at_joints(runs, [(v.centre, VALVE_HALF_LENGTH) for v in valves]
+                          + [(t, 0.0) for t in tees])
     # The grid's tree only when some run end may need it (none: a frame of seabed only).
-    pipe_ends = _classify_ends(runs, valves, elbows, tees,
+    # The pipe's points there: pipe labels the valves did not take (with the clusters too
+    # small for instances: a far pipe's points are sparse).
+    valve_taken = np.isin(instances, [v.instance for v in valves])
+    pipe_ends = _classify_ends(runs, valves, elbows, tees, xyz[(labels == PIPE) & ~valve_taken],
                                cKDTree(xyz[downsample(xyz, cfg.grow_radius_m)]) if runs else None,
                                cfg)
     return Extraction(runs, valves, elbows, tees, pipe_ends, instances, instance_class)
+
 
 
 def _check_runs(runs: list[PipeRun3D], cyl: Cylinder, points: np.ndarray, instance: int,

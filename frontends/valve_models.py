@@ -41,6 +41,13 @@ def load_valve_model(valve_type: str) -> np.ndarray:
     return points
 
 
+def valve_model_points(valve_type: str, port_side: float = 1.0) -> np.ndarray:
+    """The model cloud of ``valve_type`` with a 3-way valve's third port on the side
+    ``port_side`` (+1: +y of the valve frame, as stored; -1: mirrored to -y)."""
+    points = load_valve_model(valve_type)
+    return points if port_side > 0 else points * np.array([1.0, -1.0, 1.0])
+
+
 def render_valve_model(valve_type: str, seed: int = 0, grid: int = 160) -> np.ndarray:
     """Ray-cast the simulator's valve (unit pipe diameter, with a short stub of each joined
     pipe removed) straight down from above; returns :data:`MODEL_POINTS` surface points."""

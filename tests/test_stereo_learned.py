@@ -151,6 +151,78 @@ def test_geometry_drops_a_flat_patch_called_pipe():
     assert confirmed.cylinders and all(abs(c.radius - 0.03) < 0.01 for c in confirmed.cylinders)
 
 
+def _tee_scene(rng, wide=0.2, narrow=0.06, depth=1.5):
+    """True-labelled points of a tee seen from above: a wide pipe along x from -0.6 to 0.6 m,
+    the simulator's socket fitting at the node (x = 0: a ball 0.62 wide diameters across and a
+    socket 0.9 diameters long along the branch) and a narrow branch along +y from the socket to
+    0.78 m; the axes at ``depth``."""
+    from test_stereo import _pipe_surface
+
+    ball = rng.normal(size=(3000, 3))
+    ball = 0.62 * wide * ball / np.linalg.norm(ball, axis=1)[:, None]
+    xyz = np.concatenate([
+        _pipe_surface(rng, [-0.6, 0.0], [1.0, 0.0], 1.2, radius=wide / 2, n=8000, depth=depth),
+        ball[ball[:, 2] < 0] + [0.0, 0.0, depth],
+        _pipe_surface(rng, [0.0, 0.0], [0.0, 1.0], 0.9 * wide, radius=0.62 * wide, n=1500,
+                      depth=depth),
+        _pipe_surface(rng, [0.0, 0.9 * wide], [0.0, 1.0], 0.78 - 0.9 * wide,
+                      radius=narrow / 2, n=2500, depth=depth)])
+    return xyz, np.full(len(xyz), PIPE, np.uint8)
+
+
+def test_runs_reach_the_tee_and_their_free_ends():
+    """The narrow branch's own points stop at the wide pipe's socket, 18 cm short of the
+    node: its run still ends at the tee, where the axes meet; the wide pipe's runs reach its
+    free ends (a skeleton chain stops short of them by half the pipe's width)."""
+    from frontends.iea import extract
+
+    xyz, labels = _tee_scene(np.random.default_rng(13))
+    extraction = extract(xyz, labels, CFG)
+    node = np.array([0.0, 0.0, 1.5])
+    assert len(extraction.tees) == 1 and np.linalg.norm(extraction.tees[0] - node) < 0.02
+    runs = sorted(extraction.runs, key=lambda r: r.diameter_m)
+    assert len(runs) == 3
+    branch, *through = runs
+    assert branch.diameter_m == pytest.approx(0.06, rel=0.1)
+    assert branch.length_m == pytest.approx(0.78, abs=0.03) and "tee" in branch.ends
+    for run in through:
+        assert run.diameter_m == pytest.approx(0.2, rel=0.15)
+        assert run.length_m == pytest.approx(0.6, abs=0.02)
+        assert sorted(run.ends) == ["cut", "tee"]
+
+
+def test_pieces_joined_by_crumbs_are_one_run():
+    """Two pieces of a sparse pipe with a 45 cm gap strewn with clusters too small for
+    instances: the crumbs lengthen the first piece up to the second, and the two are one."""
+    from test_stereo import _pipe_surface
+
+    from frontends.iea import extract
+
+    rng = np.random.default_rng(14)
+    along = np.array([1.0, 0.0])
+    crumbs = [_pipe_surface(rng, [0.62 + 0.08 * k, 0.0], along, 0.03, n=30) for k in range(5)]
+    xyz = np.concatenate([_pipe_surface(rng, [0.0, 0.0], along, 0.6), *crumbs,
+                          _pipe_surface(rng, [1.05, 0.0], along, 0.6)])
+    extraction = extract(xyz, np.full(len(xyz), PIPE, np.uint8), CFG)
+    assert len(extraction.runs) == 1
+    assert extraction.runs[0].length_m == pytest.approx(1.65, abs=0.03)
+
+
+def test_axis_diameter_from_the_visible_width():
+    """A noisy top arc of a 6 cm pipe: the diameter from the silhouette's width, within 5 %
+    (a free circle fit to the flattened arc reads it 11 % small)."""
+    from test_stereo import _pipe_surface
+
+    from frontends.iea import _axis_of
+
+    rng = np.random.default_rng(15)
+    points = _pipe_surface(rng, [0.0, 0.0], [1.0, 0.0], 0.5, radius=0.03, n=2000)
+    points[:, 2] += rng.normal(0.0, 0.006, len(points))  # stereo range noise at 1.5 m
+    point, _, diameter = _axis_of(points, np.array([1.0, 0.0, 0.0]), CFG)
+    assert diameter == pytest.approx(0.06, rel=0.05)
+    assert np.linalg.norm(point[1:] - [0.0, 1.5]) < 0.01
+
+
 def test_side_contact_cuts_the_through_pipe():
     cfg = CFG
     through = PipeRun3D(np.array([-1.0, 0.0, 1.5]), np.array([1.0, 0.0, 1.5]), 0.1, 0)
@@ -188,17 +260,24 @@ def test_valve_type_from_the_pipe_on_its_third_port():
 
     from frontends.iea import _valve_type_from_ports
 
-    d = 0.1
+    d, depth = 0.1, 1.5
     along = np.linspace(-3 * d, 3 * d, 61)
-    # The top surfaces (half a diameter above the axes, towards the sensor along +z) of the
-    # through pipe along x and, for the 3-way case, of a branch leaving along -y.
-    through = np.c_[along, np.zeros_like(along), np.full_like(along, 0.5 * d)]
-    branch = np.c_[np.zeros(30), -np.linspace(0.6 * d, 2.5 * d, 30), np.full(30, 0.5 * d)]
-    seabed = np.c_[np.random.default_rng(0).uniform(-3 * d, 3 * d, (400, 2)), np.full(400, -d)]
-    sensor_T_valve = np.eye(4)
-    assert _valve_type_from_ports(cKDTree(np.r_[through, seabed]), sensor_T_valve, d) == "2way"
-    assert _valve_type_from_ports(cKDTree(np.r_[through, branch, seabed]), sensor_T_valve,
-                                  d) == "3way"
+    # A valve 1.5 m below the sensor (the optical z): the top surfaces (half a diameter above
+    # the axes, towards the sensor) of the through pipe along x and, for the 3-way case, of a
+    # branch leaving along -y, the side up x axis.
+    through = np.c_[along, np.zeros_like(along), np.full_like(along, depth - 0.5 * d)]
+    branch = np.c_[np.zeros(30), -np.linspace(0.6 * d, 2.5 * d, 30),
+                   np.full(30, depth - 0.5 * d)]
+    seabed = np.c_[np.random.default_rng(0).uniform(-3 * d, 3 * d, (400, 2)),
+                   np.full(400, depth + d)]
+    centre, axis = np.array([0.0, 0.0, depth]), np.array([1.0, 0.0, 0.0])
+    assert _valve_type_from_ports(cKDTree(np.r_[through, seabed]), centre, axis, d)[0] == "2way"
+    assert _valve_type_from_ports(cKDTree(np.r_[through, branch, seabed]), centre, axis,
+                                  d) == ("3way", 1.0)
+    # The branch on the other side.
+    mirrored = branch * [1.0, -1.0, 1.0]
+    assert _valve_type_from_ports(cKDTree(np.r_[through, mirrored, seabed]), centre, axis,
+                                  d) == ("3way", -1.0)
 
 
 def test_a_valve_must_sit_on_a_pipe_axis():
