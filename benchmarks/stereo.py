@@ -18,8 +18,9 @@ clouds and ``/sim/labels/stereo``) instead.
 
 Real data (``../shared/data/real/stereo_uib``, when present): per frame the pipe instances,
 runs, valves and time, a picture per frame (chosen mode, full run), the spread of the pipe
-axes placed at the frames' poses, and ``real_frames_ok``: frames where the frontend does what
-``frontends.uib`` expects.
+axes placed at the frames' poses (all pipe frames, and ``real_axis_close_pairs``: the pairs
+close enough in time for the poses to hold), and ``real_frames_ok``: frames where the frontend
+does what ``frontends.uib`` expects.
 
 Speed: ``ms_per_frame`` is the mean CPU time of the whole frontend (segmentation + IEA +
 observations) per frame over the real and simulated frames, scaled to 30k points; with
@@ -52,11 +53,14 @@ from frontends.pointcloud_io import cloud_from_pointcloud2, make_cloud, read_clo
 from frontends.segmentation import PIPE, VALVE  # noqa: E402
 from frontends.stereo import StereoFrontend  # noqa: E402
 from frontends.uib import (  # noqa: E402
+    CONSISTENT_GAP_S,
     EDGE_FRAMES,
     FRAME_COUNT,
     PIPE_FRAMES,
     axis_spread,
+    pairs_within,
     read_poses,
+    read_stamps,
     uib_root,
 )
 
@@ -91,7 +95,15 @@ def real_part(frontend: StereoFrontend, out_dir: Path | None, frames: list[int])
             plot_result(cloud, result, out_dir / f"uib_{k:02d}.png",
                         title=f"UIB frame {k} ({expected}): {n_pipe} pipe instance(s)")
     spread = axis_spread(axes) if len(axes) >= 2 else None
-    return {"rows": rows, "spread": spread, "times": times}
+    # The poses hold only between frames close in time (frontends.uib): per pair, the angle
+    # between the two axes and the larger midpoint offset from their common line.
+    close = []
+    for i, j in pairs_within(read_stamps(root / "graph_vertices.txt"), sorted(axes),
+                             CONSISTENT_GAP_S):
+        pair = axis_spread({i: axes[i], j: axes[j]})
+        close.append({"frames": [i, j], "angle_deg": round(pair.consecutive_angle_deg[0], 1),
+                      "offset_m": round(max(pair.offset_to_line_m), 3)})
+    return {"rows": rows, "spread": spread, "close_pairs": close, "times": times}
 
 
 def mission_samples(mission_dir: Path, max_frames: int, cfg: StereoConfig) -> list:
@@ -382,6 +394,7 @@ def evaluate_mode(cfg: StereoConfig, samples: list, frames: list[int], out_dir: 
             row["real_axis_angle_to_mean_deg"] = np.round(real["spread"].angle_to_mean_deg,
                                                           1).tolist()
             row["real_axis_offset_m"] = np.round(real["spread"].offset_to_line_m, 3).tolist()
+        row["real_axis_close_pairs"] = real["close_pairs"]
     sim = sim_part(frontend, samples)
     row.update({key: sim[key] for key in KEYS + EXTRA_KEYS if key in sim})
     times += sim["times"]
@@ -443,6 +456,9 @@ def main(argv: list[str] | None = None) -> int:
                   f"{np.round(s.angle_to_mean_deg, 1).tolist()} deg, offsets "
                   f"{np.round(s.offset_to_line_m, 2).tolist()} m, successive "
                   f"{np.round(s.consecutive_angle_deg, 1).tolist()} deg")
+        for pair in real["close_pairs"]:
+            print(f"frames {pair['frames']} (at most {CONSISTENT_GAP_S:g} s apart): "
+                  f"{pair['angle_deg']} deg, {pair['offset_m']} m")
         if not args.quick:
             print(f"pictures: {args.out}")
     source = args.sim or f"held-out simulated set (seed {args.seed})"

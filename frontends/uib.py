@@ -6,15 +6,23 @@ set has no labels): ``PIPE_FRAMES`` show a length of the yellow pipe, ``EDGE_FRA
 corner of it cut by the image border (a detection there is neither required nor wrong), and
 every other frame has no pipe.
 
-The poses in ``graph_vertices.txt`` are not camera poses: the visual SLAM that wrote the file
-(srv/stereo_slam, ``Graph::saveGraph``) writes ``camera pose * camera2odom``, the vehicle's
-(``base_link``) pose in its odometry frame. The vehicle frame is forward-right-down (COLA2,
-SPARUS II) with the downward camera's image top towards the bow; ``BASE_T_CAMERA`` holds that
-rotation. Checked on the clouds: ICP between consecutive overlapping frames converges within
-1-3 degrees of the camera motion this predicts in 12 of 18 pairs (from the camera-pose reading
-in 4), and a hand-eye solve over those 12 gives the same rotation within 3.4 degrees. The
-lever arm is not known (planar motion leaves it poorly observed) and is left at zero: it
-shifts a frame's points by at most its length times the heading change.
+The poses in ``graph_vertices.txt`` are not those of the clouds' optical frame. The file
+(``timestamp,frame id,x,y,z,qx,qy,qz,qw``) is srv/stereo_slam's ``Graph::saveGraph`` output,
+which writes the SLAM's camera pose of each keyframe; that camera frame has the vehicle's axes
+(forward-right-down, as COLA2's ``stereo_down``), and the clouds are in the left optical frame,
+rotated +90 degrees about z from it (the authors' own ``update_poses.py`` applies
+``stereo_down_T_left_optical`` = quaternion (0, 0, 0.707, 0.707)). ``BASE_T_CAMERA`` holds that
+rotation. Checked on the clouds (ICP started at the predicted motion, every pair of the 25
+frames whose footprints the poses make overlap): the prediction is confirmed (fitness > 0.4,
+correction < 3 degrees and < 25 cm) in 18 of 99 pairs with this reading and in none of 132
+with the file read as optical-frame poses. The lever arm is left at zero: a least-squares fit
+over the confirmed pairs gives about 0.3 m forward (its vertical part is not determined by the
+nearly planar motion) and lowers their translation residual only from 7.6 to 4.7 cm rms.
+
+The poses drift: every confirmed pair is at most 8.5 s apart; frames further apart in time
+that the poses place over the same ground do not coincide (e.g. frames 18 and 24, 32 s apart,
+same footprint, fewer than 10 % of the points within 5 cm). So consistency in the world frame
+is a claim about frames close in time (``pairs_within``), not about the whole dive.
 """
 
 from __future__ import annotations
@@ -26,6 +34,9 @@ from pathlib import Path
 import numpy as np
 
 PIPE_FRAMES = (0, 8, 9, 10, 16, 19)
+# How far apart in time keyframes may be for their poses to be trusted relative to each other
+# (the ICP-confirmed pairs above are at most 8.5 s apart).
+CONSISTENT_GAP_S = 10.0
 EDGE_FRAMES = (1, 3, 17, 18)
 FRAME_COUNT = 25
 # base_T_camera: camera x (image right) = vehicle starboard, camera y (image down) = aft,
@@ -39,24 +50,43 @@ def uib_root(project_root: Path) -> Path:
     return project_root.parent / "shared" / "data" / "real" / "stereo_uib"
 
 
-def read_poses(path: Path) -> dict[int, np.ndarray]:
-    """``graph_vertices.txt`` (``timestamp,frame id,x,y,z,qx,qy,qz,qw``: ``world_T_base`` of
-    each keyframe, metres, Hamilton quaternion scalar last) as frame id -> 4x4
-    ``world_T_camera`` (``world_T_base @ BASE_T_CAMERA``)."""
-    from scipy.spatial.transform import Rotation
-
-    poses = {}
+def _vertex_rows(path: Path) -> list[list[str]]:
+    rows = []
     for line in path.read_text().splitlines():
         if not line.strip() or line.startswith("%"):
             continue
         fields = line.split(",")
         if len(fields) != 9:
             raise ValueError(f"{path}: expected 9 comma-separated fields, got {line!r}")
+        rows.append(fields)
+    return rows
+
+
+def read_poses(path: Path) -> dict[int, np.ndarray]:
+    """``graph_vertices.txt`` (``timestamp,frame id,x,y,z,qx,qy,qz,qw``: the pose of each
+    keyframe's vehicle-axes camera frame, metres, Hamilton quaternion scalar last) as frame id
+    -> 4x4 ``world_T_camera`` of the clouds' optical frame (``pose @ BASE_T_CAMERA``)."""
+    from scipy.spatial.transform import Rotation
+
+    poses = {}
+    for fields in _vertex_rows(path):
         pose = np.eye(4)
         pose[:3, :3] = Rotation.from_quat([float(v) for v in fields[5:9]]).as_matrix()
         pose[:3, 3] = [float(v) for v in fields[2:5]]
         poses[int(fields[1])] = pose @ BASE_T_CAMERA
     return poses
+
+
+def read_stamps(path: Path) -> dict[int, float]:
+    """``graph_vertices.txt`` as frame id -> keyframe time (seconds)."""
+    return {int(fields[1]): float(fields[0]) for fields in _vertex_rows(path)}
+
+
+def pairs_within(stamps: dict[int, float], frames: list[int], max_gap_s: float
+                 ) -> list[tuple[int, int]]:
+    """Pairs of ``frames`` (ascending ids) at most ``max_gap_s`` apart in time."""
+    return [(a, b) for a, b in itertools.combinations(sorted(frames), 2)
+            if abs(stamps[b] - stamps[a]) <= max_gap_s]
 
 
 @dataclass(frozen=True)

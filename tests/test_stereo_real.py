@@ -14,7 +14,17 @@ from frontends.observations import PipeObservation
 from frontends.pointcloud_io import read_cloud
 from frontends.segmentation import PIPE
 from frontends.stereo import StereoFrontend
-from frontends.uib import EDGE_FRAMES, FRAME_COUNT, PIPE_FRAMES, axis_spread, read_poses, uib_root
+from frontends.uib import (
+    CONSISTENT_GAP_S,
+    EDGE_FRAMES,
+    FRAME_COUNT,
+    PIPE_FRAMES,
+    axis_spread,
+    pairs_within,
+    read_poses,
+    read_stamps,
+    uib_root,
+)
 
 ROOT = uib_root(Path(__file__).resolve().parents[1])
 pytestmark = pytest.mark.skipif(not ROOT.is_dir(), reason=f"real stereo data not found at {ROOT}")
@@ -63,11 +73,8 @@ def test_one_pipe_where_visible_none_elsewhere(results):
             assert result.observations == [], f"frame {k}: {result.observations}"
 
 
-def test_axes_in_the_world_frame(results):
-    """The frames placed at their poses: report the spread of the pipe axes (the pipe over the
-    rocks is not one straight line at the scale of the dive, and the poses are visual SLAM
-    estimates), and check that frames close in time agree."""
-    poses = read_poses(ROOT / "graph_vertices.txt")
+def _world_axes(results, poses) -> dict[int, tuple[np.ndarray, np.ndarray]]:
+    """The longest run's axis ends of every pipe frame, placed at the frame's pose."""
     axes = {}
     for k in PIPE_FRAMES:
         pipe = max((o for o in results[k][1].observations if isinstance(o, PipeObservation)),
@@ -75,15 +82,30 @@ def test_axes_in_the_world_frame(results):
         world_T_camera = poses[k]
         ends = pipe.axis_sensor[[0, -1]] @ world_T_camera[:3, :3].T + world_T_camera[:3, 3]
         axes[k] = (ends[0], ends[1])
+    return axes
+
+
+def test_frames_close_in_time_give_one_pipe(results):
+    """The frames placed at their poses give one pipe where the poses hold: every pair of pipe
+    frames at most ``CONSISTENT_GAP_S`` apart (8-9, 8-10, 9-10, 16-19) agrees in direction and
+    lies on one line. The whole dive's spread is printed, not asserted: the visual-SLAM poses
+    drift between frames far apart in time (see ``frontends.uib``). Read as optical-frame
+    poses (without ``BASE_T_CAMERA``), the file puts pairs 8-10, 9-10 and 16-19 0.28-0.48 m
+    off their common line; read as here, every pair is within 0.17 m."""
+    path = ROOT / "graph_vertices.txt"
+    axes = _world_axes(results, read_poses(path))
+    pairs = pairs_within(read_stamps(path), list(PIPE_FRAMES), CONSISTENT_GAP_S)
+    assert {(8, 9), (9, 10), (16, 19)} <= set(pairs)
     spread = axis_spread(axes)
     print(f"\naxis spread over {spread.frames} frames: angle to the mean direction "
           f"{np.round(spread.angle_to_mean_deg, 1)} deg, midpoint offsets from the common line "
-          f"{np.round(spread.offset_to_line_m, 2)} m, successive frames "
-          f"{np.round(spread.consecutive_angle_deg, 1)} deg")
-    # Frames 8, 9 and 10 are 2 and 7 s apart over the same stretch of pipe; 8 and 9 overlap.
-    short = axis_spread({k: axes[k] for k in (8, 9, 10)})
-    assert max(short.consecutive_angle_deg) < 25.0
-    assert max(axis_spread({k: axes[k] for k in (8, 9)}).offset_to_line_m) < 0.1
+          f"{np.round(spread.offset_to_line_m, 2)} m")
+    for a, b in pairs:
+        pair = axis_spread({a: axes[a], b: axes[b]})
+        print(f"frames {a}-{b}: {pair.consecutive_angle_deg[0]:.1f} deg, "
+              f"{max(pair.offset_to_line_m):.2f} m")
+        assert pair.consecutive_angle_deg[0] < 25.0, (a, b)
+        assert max(pair.offset_to_line_m) < 0.25, (a, b)
 
 
 @pytest.mark.parametrize("pair", [(5, 6), (8, 9), (19, 20)])
