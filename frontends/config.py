@@ -50,7 +50,8 @@ class StereoConfig(BaseModel):
     )
     shell_tolerance_m: float = Field(
         0.008, gt=0.0,
-        description="cylinder shell half-width on top of 3 range sigmas (stereo smoothing), m",
+        description="cylinder shell half-width on top of two stereo noise sigmas along the radial "
+        "direction (range along the viewing ray, image plane across it), m",
     )
     min_pipe_length_m: float = Field(0.2, gt=0.0, description="shortest accepted pipe run, m")
     min_length_diameters: float = Field(

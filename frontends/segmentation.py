@@ -8,7 +8,12 @@ geometry alone, so a colour shift between data sets can cost hypotheses but neve
   (b) regions whose chromaticity stands out from the frame's own colour distribution (a painted
   pipe on rock; stereo normals on a 6 cm pipe are too noisy for (a)), whole and in local
   patches (a region holding a tee, an elbow or a valve is no one cylinder). Pair hypotheses
-  are ranked by support, one per axis.
+  are ranked by support, one per axis. What the accepted pipes leave of the pipe-coloured
+  regions (a tee's branch, the run beyond a valve) is seeded and fitted again.
+- Shells follow the stereo noise: range noise lies along the viewing ray and the image plane
+  is sharp, so a shell is as thick as the range noise at a pipe's top and thin at its
+  silhouette (a thick one there takes in the seabed beside a thin pipe at range). A
+  pipe-coloured seed has its circle fitted to the shell points of its colour.
 - Acceptance: a least-squares cylinder whose radius is in the physical range of pipes, whose
   shell holds points along a continuous length of several diameters, whose visible arc is wide
   enough, and whose inside is empty (a pipe is solid; a rock surface cut by a cylinder is not).
@@ -107,6 +112,25 @@ def shell_tolerance(xyz: np.ndarray, cfg: StereoConfig) -> np.ndarray:
     return cfg.shell_tolerance_m + 2.0 * range_sigma(xyz[:, 2], cfg)
 
 
+def ray_noise(xyz: np.ndarray, cfg: StereoConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Squared stereo noise sigmas (range along each point's viewing ray, image plane across
+    it) at points ``xyz``, m^2."""
+    z = np.maximum(np.asarray(xyz[:, 2], float), 1e-3)
+    return range_sigma(z, cfg) ** 2, (z * cfg.pixel_noise_px / cfg.focal_px) ** 2
+
+
+def shell_halfwidth(cos_ray: np.ndarray, noise2: tuple[np.ndarray, np.ndarray],
+                    cfg: StereoConfig) -> np.ndarray:
+    """Half-width of a cylinder shell at points whose radial direction makes the cosine
+    ``cos_ray`` with their viewing ray: the fixed part plus two sigmas of the stereo noise
+    (``ray_noise``) along the radial direction. Range noise lies along the ray and the image
+    plane is sharp, so the shell is thin at a pipe's silhouette, where a thick one takes in
+    the seabed beside a thin pipe at range."""
+    range2, lateral2 = noise2
+    cos2 = cos_ray**2
+    return cfg.shell_tolerance_m + 2.0 * np.sqrt(range2 * cos2 + lateral2 * (1.0 - cos2))
+
+
 def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Cross product of two 3-vectors (np.cross costs ~20x more on single vectors)."""
     return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2],
@@ -158,6 +182,10 @@ class _CylinderFitter:
         # rather than in every pass over the points (exact, so the results are the same).
         self.xyz64 = np.asarray(xyz, np.float64)
         self.tol = shell_tolerance(xyz, cfg)
+        self.noise2 = ray_noise(xyz, cfg)
+        # The widest the shell gets at each point (``shell_halfwidth`` bounded over directions):
+        # a cheap first cut before the direction-dependent width.
+        self.widest = cfg.shell_tolerance_m + 2.0 * np.sqrt(np.maximum(*self.noise2))
         self.r_min, self.r_max = cfg.pipe_radius_range_m
 
     @cached_property
@@ -165,15 +193,35 @@ class _CylinderFitter:
         """|x|^2 of every point (for the expanded distances of ``support`` and ``refine``)."""
         return np.einsum("ij,ij->i", self.xyz64, self.xyz64)
 
-    def shell(self, point, direction, radius) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(shell mask, radial distance, t) of every point for one cylinder."""
-        rel = self.xyz64 - point
-        t = rel @ direction
-        radial = rel - t[:, None] * direction
-        dist = np.linalg.norm(radial, axis=1)
-        in_shell = np.abs(dist - radius) < self.tol
+    @cached_property
+    def range_m(self) -> np.ndarray:
+        """|x| of every point: its distance along the viewing ray, m."""
+        return np.sqrt(self.norm2)
+
+    def subset(self, idx: np.ndarray) -> _CylinderFitter:
+        """A fitter of the points ``idx`` alone."""
+        return _CylinderFitter(self.xyz[idx], self.normals[idx], self.salient[idx], self.cfg)
+
+    def shell(self, point, direction, radius, thin_flanks: bool = True
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(shell mask, radial distance, t) of every point for one cylinder; with
+        ``thin_flanks`` the shell's half-width follows the direction (``shell_halfwidth``),
+        else it is the widest everywhere (``shell_tolerance``)."""
+        # rel = x - p expanded as in ``support``: t = x.d - p.d, |radial|^2 = |rel|^2 - t^2 and
+        # radial.x = |x|^2 - p.x - t (x.d), from one (N, 3) @ (3, 2) product.
+        xp, xd = (self.xyz64 @ np.column_stack((point, direction))).T
+        t = xd - point @ direction
+        dist = np.sqrt(np.maximum(self.norm2 - 2.0 * xp + point @ point - t**2, 1e-24))
+        toward = self.norm2 - xp - t * xd
+        residual = np.abs(dist - radius)
         # Facing the sensor: the visible arc of a solid pipe is the half nearer the camera.
-        in_shell &= np.einsum("ij,ij->i", radial, self.xyz64) < 0.0
+        in_shell = (residual < (self.widest if thin_flanks else self.tol)) & (toward < 0.0)
+        if not thin_flanks:
+            return in_shell, dist, t
+        idx = np.flatnonzero(in_shell)
+        in_shell[idx] = residual[idx] < shell_halfwidth(
+            toward[idx] / (dist[idx] * self.range_m[idx]),
+            (self.noise2[0][idx], self.noise2[1][idx]), self.cfg)
         return in_shell, dist, t
 
     def longest_run(self, t: np.ndarray) -> tuple[float, float]:
@@ -208,23 +256,33 @@ class _CylinderFitter:
         t = xyz @ direction.T - np.sum(point * direction, 1)  # (N, H)
         rel2 = (self.norm2[:, None] - 2.0 * xyz @ point.T + np.sum(point**2, 1)).T
         dist = np.sqrt(np.maximum(rel2 - t.T**2, 1e-18))  # (H, N)
-        facing = (self.norm2 - point @ xyz.T - t.T * (direction @ xyz.T)) < 0.0
-        in_shell = (np.abs(dist - radius) < self.tol[None]) & facing
+        toward = self.norm2 - point @ xyz.T - t.T * (direction @ xyz.T)
+        residual = np.abs(dist - radius)
+        in_shell = (residual < self.widest) & (toward < 0.0)
+        h, n = np.nonzero(in_shell)
+        in_shell[h, n] = residual[h, n] < shell_halfwidth(
+            toward[h, n] / (dist[h, n] * self.range_m[n]), (self.noise2[0][n], self.noise2[1][n]),
+            self.cfg)
         normal_dot = (np.sum(xyz * self.normals, 1) - point @ self.normals.T
                       - t.T * (direction @ self.normals.T))
         agree = normal_dot / dist > np.cos(np.radians(2.0 * self.cfg.max_normal_error_deg))
         return np.sum(in_shell & agree, axis=1)
 
     def refine(
-        self, members: np.ndarray, start: tuple | None = None, iterations: int = 3
+        self, members: np.ndarray, start: tuple | None = None, iterations: int = 3,
+        colour_only: bool = True,
     ) -> Cylinder | None:
         """Least-squares cylinder from the points ``members`` (indices), re-selecting the shell
         inliers each iteration, from a ``start`` (point, direction, radius) hypothesis or from
-        the points' principal axis; ``None`` when no cylinder of a pipe's radius fits."""
+        the points' principal axis; ``None`` when no cylinder of a pipe's radius fits. With
+        ``colour_only``, members mostly of pipe colour have their circle fitted to the shell
+        points of pipe colour only (at range the shell of a thin pipe takes in the seabed beside
+        it, which pulls the radius out)."""
         pts = self.xyz[members]
         if len(pts) < self.cfg.min_pipe_points:
             return None
         centroid = pts.mean(0)
+        colour = colour_only and self.salient[members].mean() >= self.cfg.colour_support
         if start is None:
             direction = np.linalg.svd(pts - centroid, full_matrices=False)[2][0]
             init, line_point = None, centroid
@@ -240,7 +298,7 @@ class _CylinderFitter:
         along = self.xyz64 @ direction - line_point @ direction
         rel2 = self.norm2 - 2.0 * (self.xyz64 @ line_point) + line_point @ line_point
         near = rel2 - along**2 < reach**2
-        sub = _CylinderFitter(self.xyz[near], self.normals[near], self.salient[near], self.cfg)
+        sub = self.subset(near)
         cylinder = None
         for _ in range(iterations):
             u, v = _basis(direction)
@@ -249,14 +307,19 @@ class _CylinderFitter:
             q = np.column_stack((sample @ u, sample @ v))
             centre, radius = _fit_circle(q, self.r_min, self.r_max, init)
             point = centroid + centre[0] * u + centre[1] * v
-            in_shell, dist, t = sub.shell(point, direction, radius)
+            # The whole-width shell: its flanks hold the points that pin the radius down.
+            in_shell, dist, t = sub.shell(point, direction, radius, thin_flanks=False)
             if in_shell.sum() < self.cfg.min_pipe_points:
                 return None
             lo, hi = sub.longest_run(t[in_shell])
             keep = in_shell & (t >= lo) & (t <= hi)
-            pts = sub.xyz[keep]
             rms = float(np.sqrt(np.mean((dist[keep] - radius) ** 2)))
             cylinder = Cylinder(point, direction, radius, (lo, hi), rms)
+            if colour:
+                on_pipe = keep & sub.salient
+                if on_pipe.sum() >= self.cfg.min_pipe_points:
+                    keep = on_pipe
+            pts = sub.xyz[keep]
             # Axis direction from the axis points p - r n of the shell (robust for short runs).
             axis_pts = pts - radius * sub.normals[keep]
             centroid = pts.mean(0)
@@ -281,23 +344,25 @@ class _CylinderFitter:
         if keep.sum() < cfg.min_pipe_points:
             return None
         up = cyl.toward_sensor()
-        rel = self.xyz64 - cyl.point
+        side = _cross(cyl.direction, up)
+        # Height above the axis (towards the sensor) and offset beside it of every point.
+        height, lateral = (self.xyz64 @ np.column_stack((up, side))).T
+        height -= cyl.point @ up
+        lateral = np.abs(lateral - cyl.point @ side)
         # A solid pipe hides everything inside the half of its bore facing the sensor; a rock
         # cut by a cylinder does not. (The far half fills with stereo smear at the silhouette.)
-        inside = along & (dist < cyl.radius - self.tol) & (rel @ up > 0.0)
+        inside = along & (dist < cyl.radius - self.tol) & (height > 0.0)
         if inside.sum() > cfg.max_inside_fraction * keep.sum():
             return None
         # A pipe stands out of what it lies on: beside its silhouette the surface drops below
         # the axis. A cylinder fitted to the top of a larger rock has the rock continuing there.
-        lateral = np.abs(rel @ _cross(cyl.direction, up))
         beside = along & (lateral > 1.3 * cyl.radius) & (lateral < 2.5 * cyl.radius)
-        if beside.sum() >= 5 and np.median(rel[beside] @ up) > cfg.max_side_height * cyl.radius:
+        if beside.sum() >= 5 and np.median(height[beside]) > cfg.max_side_height * cyl.radius:
             return None
         u, v = _basis(cyl.direction)
-        radial = self.xyz64[keep] - cyl.point
-        angle = np.arctan2(radial @ v, radial @ u)
-        spread = np.degrees(np.ptp(np.unwrap(np.sort(angle))))
-        if spread < cfg.min_arc_deg:
+        rel = self.xyz64[keep] - cyl.point
+        angle = np.arctan2(rel @ v, rel @ u)
+        if np.degrees(np.ptp(np.unwrap(np.sort(angle)))) < cfg.min_arc_deg:
             return None
         # Support along the whole length: most 2-diameter bins of the run hold shell points.
         bins = np.floor((t[keep] - lo) / max(2.0 * cyl.radius, 0.03)).astype(int)
@@ -310,9 +375,13 @@ class _CylinderFitter:
             sigma = float(np.median(range_sigma(self.xyz[keep, 2], cfg)))
             if cyl.rms > 2.0 * sigma + 0.002:
                 return None
-            radial = rel[keep] - np.outer(rel[keep] @ cyl.direction, cyl.direction)
+            # Over the whole-width shell: the flanks, where the thin shell keeps few points,
+            # have the cleaner normals (range noise runs along them there).
+            wide = self.shell(cyl.point, cyl.direction, cyl.radius, thin_flanks=False)[0] & along
+            rel = self.xyz64[wide] - cyl.point
+            radial = rel - np.outer(rel @ cyl.direction, cyl.direction)
             radial /= np.linalg.norm(radial, axis=1, keepdims=True)
-            cos = np.abs(np.einsum("ij,ij->i", radial, self.normals[keep]))
+            cos = np.abs(np.einsum("ij,ij->i", radial, self.normals[wide]))
             if np.degrees(np.arccos(np.median(np.clip(cos, 0.0, 1.0)))) > cfg.max_normal_error_deg:
                 return None
         return np.flatnonzero(keep)
@@ -478,47 +547,96 @@ def find_pipes(xyz: np.ndarray, rgb: np.ndarray | None, cfg: StereoConfig) -> li
             if members is not None:
                 seeds.append((members, hypotheses[h]))
 
-    def fit(members: np.ndarray, start: tuple | None) -> tuple | None:
-        cyl = fitter.refine(members, start)
-        support = None if cyl is None else fitter.accept(cyl)
-        return None if support is None else (len(support), cyl, support)
+    accepted: list[Cylinder] = []
+    taken = np.zeros(len(pts), bool)
+    _select(_fit_seeds(fitter, seeds), accepted, taken, cfg)
+    colour_seeds = [seed for seed in seeds if seed[1] is None]
+    if not accepted and colour_seeds:
+        # No pipe at all: the colour seeds fitted to their whole shells, in case their colour
+        # holds too narrow an arc of the pipe to fit a circle to (the lit top of a real one).
+        _select(_fit_seeds(fitter, colour_seeds, colour_only=False), accepted, taken, cfg)
+    if accepted and salient.any():
+        # What the accepted pipes leave of the pipe-coloured regions: the branch of a tee or
+        # the run beyond a valve, whose first patches held the junction. Fitted among the
+        # points off the accepted pipes, so that a run in line with one is not that one again.
+        reach = _reach_radii(pts, accepted)
+        free = np.flatnonzero(reach > cfg.fitting_radii)
+        index = np.full(len(pts), -1)
+        index[free] = np.arange(len(free))
+        rest = np.flatnonzero(salient & (reach > cfg.valve_reach_radii))
+        extra = []
+        for region in _components(pts, rest, cfg.grow_radius_m, cfg.min_pipe_points):
+            extra += [(index[region], None)] + [(index[local], None) for local in
+                                                patches(pts, tree, region, rng, cfg)]
+        scored = _fit_seeds(fitter.subset(free), extra)
+        _select([(score, cyl, free[support]) for score, cyl, support in scored], accepted,
+                taken, cfg)
+    return accepted
 
+
+def _fit_seeds(fitter: _CylinderFitter, seeds: list, colour_only: bool = True) -> list:
+    """(support size, cylinder, support) of every seed (members, start) that refines
+    (``_CylinderFitter.refine``) to a cylinder passing ``accept``."""
     scored = []
     # The patches of a small colour region are often the whole region again: fit each point
     # set once (refine and accept are deterministic) and score the repeats alike.
     fitted: dict[bytes, tuple | None] = {}
     for members, start in seeds:
-        if start is None:
-            key = members.tobytes()
-            if key not in fitted:
-                fitted[key] = fit(members, None)
-            outcome = fitted[key]
+        key = members.tobytes() if start is None else None
+        if key is None or key not in fitted:
+            cyl = fitter.refine(members, start, colour_only=colour_only)
+            support = None if cyl is None else fitter.accept(cyl)
+            outcome = None if support is None else (len(support), cyl, support)
+            if key is not None:
+                fitted[key] = outcome
         else:
-            outcome = fit(members, start)
+            outcome = fitted[key]
         if outcome is not None:
             scored.append(outcome)
-    accepted: list[Cylinder] = []
-    taken = np.zeros(len(pts), bool)
+    return scored
+
+
+def _select(scored: list, accepted: list[Cylinder], taken: np.ndarray,
+            cfg: StereoConfig) -> None:
+    """Adds to ``accepted`` the scored cylinders, best first, whose support (indices) is
+    mostly not ``taken`` yet (else the same pipe found again from another hypothesis), and
+    marks their support taken."""
     for _, cyl, support in sorted(scored, key=lambda s: -s[0]):
         fresh = ~taken[support]
         if fresh.sum() < max(cfg.min_pipe_points, 0.5 * len(support)):
-            continue  # the same pipe found again from another hypothesis
+            continue
         if len(accepted) >= cfg.max_pipes:
             break
         accepted.append(cyl)
         taken[support] = True
-    return accepted
+
+
+def _reach_radii(xyz: np.ndarray, cylinders: list[Cylinder]) -> np.ndarray:
+    """Per point, the fewest radii of some cylinder within which the point lies of its axis
+    and of its run along the axis (inf without cylinders)."""
+    reach = np.full(len(xyz), np.inf)
+    for cyl in cylinders:
+        dist, t = cyl.axis_distance(xyz)
+        past = np.maximum(np.maximum(cyl.t_range[0] - t, t - cyl.t_range[1]), 0.0)
+        np.minimum(reach, np.maximum(dist, past) / cyl.radius, out=reach)
+    return reach
 
 
 def label_shells(xyz: np.ndarray, cylinders: list[Cylinder], cfg: StereoConfig) -> np.ndarray:
     """Labels (N,) uint8: PIPE on the shell of any of the ``cylinders`` over its run, else
     BACKGROUND."""
     labels = np.zeros(len(xyz), np.uint8)
-    tol = shell_tolerance(xyz, cfg)
+    noise2 = ray_noise(xyz, cfg)
+    xyz64 = np.asarray(xyz, np.float64)
+    range_m = np.linalg.norm(xyz64, axis=1)
     for cyl in cylinders:
-        dist, t = cyl.axis_distance(xyz)
+        rel = xyz64 - cyl.point
+        t = rel @ cyl.direction
+        radial = rel - t[:, None] * cyl.direction
+        dist = np.maximum(np.linalg.norm(radial, axis=1), 1e-12)
+        cos_ray = np.einsum("ij,ij->i", radial, xyz64) / (dist * range_m)
         along = (t >= cyl.t_range[0]) & (t <= cyl.t_range[1])
-        labels[along & (np.abs(dist - cyl.radius) < tol)] = PIPE
+        labels[along & (np.abs(dist - cyl.radius) < shell_halfwidth(cos_ray, noise2, cfg))] = PIPE
     return labels
 
 

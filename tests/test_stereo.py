@@ -14,7 +14,15 @@ from frontends.config import StereoConfig
 from frontends.iea import extract, register_valve
 from frontends.observations import PipeObservation, PointKind, PointObservation
 from frontends.pointcloud_io import cloud_from_pointcloud2, make_cloud, read_cloud
-from frontends.segmentation import PIPE, VALVE, range_sigma, segment_geometric
+from frontends.segmentation import (
+    PIPE,
+    VALVE,
+    range_sigma,
+    ray_noise,
+    segment_geometric,
+    shell_halfwidth,
+    shell_tolerance,
+)
 from frontends.skeleton import bends, skeleton_chains, thin
 from frontends.stereo import StereoFrontend, stereo_covariance
 from frontends.valve_models import load_valve_model
@@ -171,6 +179,30 @@ def test_valve_on_pipe_segmented_and_extracted():
     assert np.linalg.norm(offset - along * direction) < 0.03
     assert abs(along) < 0.12
     assert abs(np.asarray(valves[0].attributes["axis"]) @ direction) > np.cos(np.radians(15))
+
+
+def test_shell_is_thin_across_the_viewing_ray():
+    """The shell half-width follows the stereo noise: range noise along the viewing ray, the
+    image plane's across it, so at 2 m a pipe's silhouette has a shell under half as wide as
+    its top (where the range noise lies across the shell)."""
+    xyz = np.array([[0.0, 0.0, 2.0]])
+    noise2 = ray_noise(xyz, CFG)
+    top = shell_halfwidth(np.array([1.0]), noise2, CFG)
+    assert top == pytest.approx(shell_tolerance(xyz, CFG))
+    flank = shell_halfwidth(np.array([0.0]), noise2, CFG)
+    assert flank == pytest.approx(CFG.shell_tolerance_m + 4.0 * CFG.pixel_noise_px / CFG.focal_px)
+    assert flank < 0.5 * top
+
+
+def test_pipe_labels_keep_off_the_seabed_beside_it():
+    """The pipe labels stay on the pipe: the seabed beside its silhouette is not pipe."""
+    cloud, (axis_point, direction) = _downward_scene(np.random.default_rng(5))
+    labels = segment_geometric(cloud, CFG).labels
+    rel = cloud.xyz - axis_point
+    off_axis = np.linalg.norm(rel - np.outer(rel @ direction, direction), axis=1)
+    on_pipe = off_axis < 0.06 + 0.004
+    assert np.mean(labels[on_pipe] == PIPE) > 0.95
+    assert np.mean(off_axis[labels == PIPE] < 0.06 + 0.006) > 0.75
 
 
 def test_skeleton_elbow_and_junction():
