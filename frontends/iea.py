@@ -648,10 +648,10 @@ def _classify_ends(runs, valves, elbows, tees, pipe_xyz, tree, cfg) -> list[np.n
         for k in (0, 1):
             end = run.p1 if k else run.p0
             near = max(cfg.union_distance_m, run.diameter_m)
-            snapped = _joint_end(run, k, joints, widest, near)
             if any(np.linalg.norm(end - v.centre) < near + run.diameter_m for v in valves):
                 run.ends[k] = "valve"
                 continue
+            snapped = _joint_end(run, k, joints, widest, near)
             if snapped is not None:
                 # The run's straight portion goes on up to the joint (its socket is pipe).
                 run.ends[k], end = snapped[1], snapped[0]
@@ -695,7 +695,8 @@ def _joint_end(run: PipeRun3D, k: int, joints: list[tuple[np.ndarray, str]],
                widest: list[float], near: float) -> tuple[np.ndarray, str] | None:
     """The point on ``run``'s axis at the joint (elbow or tee) its end ``k`` meets, and the
     joint's kind: the nearest joint within ``near`` (plus half the widest pipe there) of the
-    end, on the run's axis line (within a diameter) and not inside the run."""
+    end, on the run's axis line (within a diameter), not inside the run and on end ``k``'s
+    half of it (a short run's other end may be at that joint: both ends would snap to it)."""
     end = run.p1 if k else run.p0
     best, best_dist = None, np.inf
     for (point, kind), width in zip(joints, widest, strict=True):
@@ -703,7 +704,8 @@ def _joint_end(run: PipeRun3D, k: int, joints: list[tuple[np.ndarray, str]],
         t = (point - run.p0) @ run.direction
         foot = run.p0 + t * run.direction
         inside = run.diameter_m < t < run.length_m - run.diameter_m
-        if (dist < min(best_dist, near + 0.5 * width) and not inside
+        own_half = t > 0.5 * run.length_m if k else t < 0.5 * run.length_m
+        if (dist < min(best_dist, near + 0.5 * width) and not inside and own_half
                 and np.linalg.norm(point - foot) < max(run.diameter_m, 0.5 * width)):
             best, best_dist = (foot, kind), dist
     return best
@@ -784,8 +786,8 @@ def extract(
         stolen = np.flatnonzero((instances >= 0) & (from_centre < steal))
         points = np.union1d(members, stolen)
         up = -centre / np.linalg.norm(centre)  # towards the downward-looking sensor
-        valve_type, transform, fitness, rmse = register_valve(xyz[points], up, diameter, cfg,
-                                                              xyz[members])
+        # The type is read from the cloud below: the models differ only in a short port stub.
+        _, transform, fitness, rmse = register_valve(xyz[points], up, diameter, cfg, xyz[members])
         if fitness < cfg.valve_min_fitness:
             continue  # dropped: its stolen points stay with their pipes
         axis = transform[:3, 0] / np.linalg.norm(transform[:3, 0])
@@ -869,7 +871,6 @@ def extract(
     return Extraction(runs, valves, elbows, tees, pipe_ends, instances, instance_class)
 
 
-
 def _check_runs(runs: list[PipeRun3D], cyl: Cylinder, points: np.ndarray, instance: int,
                 cfg: StereoConfig) -> list[PipeRun3D]:
     """Runs of an instance the segmentation explained by the cylinder ``cyl``: a run across it
@@ -905,9 +906,9 @@ def _principal_run(points: np.ndarray, instance: int, cfg: StereoConfig,
 
 def _instance_diameter(points: np.ndarray, cfg: StereoConfig, cyl: Cylinder | None,
                        piece_m: float = 0.3) -> float:
-    """An instance's pipe diameter: its cylinder's, else the median of circle fits to pieces
-    ``piece_m`` long along its principal axis (one fit to a bent instance, an elbow's two
-    legs, reads the bend as width)."""
+    """An instance's pipe diameter: its cylinder's, else the median silhouette width
+    (``_principal_run``) of pieces ``piece_m`` long along its principal axis (one width of a
+    bent instance, an elbow's two legs, reads the bend as width)."""
     if cyl is not None:
         return 2.0 * cyl.radius
     centred = points - points.mean(0)
