@@ -9,6 +9,9 @@ and the extra covariance of the vehicle's drift since a track was last seen.
   ``confirm_count`` keyframes; every ``confirm_check_every`` (K) keyframes, candidates older
   than K keyframes that were seen fewer times are dropped (the validation count of seed
   000's information unification algorithm, K = 5, threshold 2).
+- A pipe observation reaching past a run's end joins it unless a node is tied there or the
+  observation itself starts there with a real end (a junction); two confirmed runs that
+  turn out to be one line (:func:`lines_d2`, overlapping extents) are merged by the backend.
 - Loop-closing associations are accepted only as a pairwise-consistent set
   (PCM-style maximum clique on the pose corrections they imply).
 """
@@ -24,8 +27,11 @@ from typing import Any
 import numpy as np
 from scipy.special import chdtri
 
-from frontends.observations import PointKind
+from frontends.observations import PipeEnd, PointKind
 from slam.backend_config import AssociationConfig
+
+# Runs more than this far from parallel (about 26 degrees) are never duplicates of each other.
+_MERGE_MIN_COS = 0.9
 
 
 @cache
@@ -112,12 +118,19 @@ class RunTrack(Track):
     cross_covariance: np.ndarray = field(default_factory=lambda: np.eye(2) * 1e-4)
     direction_cov: np.ndarray = field(default_factory=lambda: np.eye(3))  # of direction_world
     nodes: dict[int, int] = field(default_factory=dict)  # point track id -> end (0 low, 1 high s)
-    low_closed: bool = False  # a real end (elbow, tee, valve, end) was seen at the low-s end
+    ties: list[Any] = field(default_factory=list)  # the graph's node-on-line factors (records)
+    merge_checked_m: float = 0.0  # the run's length when it was last checked for a duplicate
+    low_closed: bool = False  # the low-s end is tied to a node (elbow, tee, valve, end)
     high_closed: bool = False
 
     def basis(self) -> np.ndarray:
         """(3, 2) two unit vectors across the axis."""
         return _across(self.direction_world)
+
+    def nearer_high_end(self, p_world: np.ndarray) -> bool:
+        """Whether ``p_world`` projects nearer the high-s end of the seen extent than the low."""
+        s = float((p_world - self.point_world) @ self.direction_world)
+        return abs(s - self.s_max) < abs(s - self.s_min)
 
     def extend(self, samples_world: np.ndarray) -> None:
         """Grow the seen extent with new samples."""
@@ -204,7 +217,10 @@ def _line_gauss_newton(
             ]
         )
         gradient = -np.concatenate([Wr.sum(axis=0), (s[:, None] * Wr).sum(axis=0)])
-        step = -np.linalg.solve(normal + 1e-9 * np.eye(4), gradient)
+        # Regularised: samples with no spread along the axis (a zero-length view) leave the
+        # tilt free, and the direction then comes out unknown rather than singular.
+        normal += 1e-9 * np.eye(4)
+        step = -np.linalg.solve(normal, gradient)
         point = point + basis @ step[:2]
         direction = direction + basis @ step[2:]
         direction /= np.sqrt(direction @ direction)
@@ -316,17 +332,22 @@ class Associator:
     # ------------------------------------------------------------ pipes
 
     def match_run(
-        self, samples_world: np.ndarray, covariances: np.ndarray, drift: Any
+        self,
+        samples_world: np.ndarray,
+        covariances: np.ndarray,
+        drift: Any,
+        ends: tuple[PipeEnd, PipeEnd] = (PipeEnd.CUT, PipeEnd.CUT),
     ) -> RunTrack | None:
         """The run matching a pipe observation by direction, cross-axis distance and overlap.
 
-        ``covariances`` (N, 3, 3) are the world covariances of the samples.
+        ``covariances`` (N, 3, 3) are the world covariances of the samples; ``ends`` what the
+        observation says terminates its first and last sample.
         """
         fit: tuple | None = None  # the observation's own axis, fitted only when needed
         best, best_d2 = None, self._gate(4)
         floor = np.eye(2) * self.config.track_sigma_floor_m**2
         direction_floor = np.eye(2) * self.config.run_direction_sigma_floor_rad**2
-        candidates = self._run_candidates(samples_world)
+        candidates = self._run_candidates(samples_world, ends)
         if not candidates:
             return None
         bases = np.array([run.basis() for run in candidates])
@@ -360,25 +381,30 @@ class Associator:
                 best, best_d2 = run, d2
         return best
 
-    def _run_candidates(self, samples_world: np.ndarray) -> list[RunTrack]:
+    def _run_candidates(
+        self, samples_world: np.ndarray, ends: tuple[PipeEnd, PipeEnd]
+    ) -> list[RunTrack]:
         """The runs near enough a pipe observation to be gated, in one vectorised pass.
 
         Near: the observation's centre within the search radius of the run's axis, overlapping
-        its seen extent up to ``pipe_max_gap_m``, and not reaching past an end where a node
-        was seen (beyond it lies another run, e.g. the next one of a straight line through a
-        valve) by more than ``pipe_end_gap_m``.
+        its seen extent up to ``pipe_max_gap_m``, and not reaching past a run end by more than
+        ``pipe_end_gap_m`` where beyond lies another run (e.g. the next one of a straight line
+        through a valve): an end tied to a node, or one the observation meets with a real end
+        of its own (it starts where the run stops, and says a pipe ends there). One frontend's
+        claim of a real end is no reason on its own: a sonar claims one on half its traces
+        where the pipe goes on (default mission), so the next view past it would start a
+        duplicate run.
         """
         runs = [r for r in self.runs if not r.retired]
         if not runs:
             return []
-        table = np.array(
-            [
-                (*r.point_world, *r.direction_world, r.s_min, r.s_max, r.low_closed, r.high_closed)
-                for r in runs
-            ]
-        )
-        points, directions = table[:, :3], table[:, 3:6]
-        run_low, run_high, low_closed, high_closed = table[:, 6:].T
+        # Stacked from the arrays themselves: unpacking them into tuples of numpy scalars took
+        # twice as long, and this runs for every pipe observation.
+        points = np.array([r.point_world for r in runs])
+        directions = np.array([r.direction_world for r in runs])
+        run_low, run_high, low_closed, high_closed = np.array(
+            [(r.s_min, r.s_max, r.low_closed, r.high_closed) for r in runs], dtype=float
+        ).T
         to_centre = samples_world.mean(axis=0) - points
         along = np.einsum("ij,ij->i", to_centre, directions)
         off_axis2 = np.einsum("ij,ij->i", to_centre, to_centre) - along**2
@@ -387,10 +413,36 @@ class Associator:
         s_low, s_high = s.min(axis=0), s.max(axis=0)
         gap, end_gap = self.config.pipe_max_gap_m, self.config.pipe_end_gap_m
         overlap = (s_high >= run_low - gap) & (s_low <= run_high + gap)
-        past_end = ((low_closed > 0) & (s_low < run_low - end_gap)) | (
-            (high_closed > 0) & (s_high > run_high + end_gap)
+        # The observation's ends in each run's order along the axis, and whether they are real.
+        first_low = s[0] <= s[-1]
+        real_first, real_last = (end != PipeEnd.CUT for end in ends)
+        low_end, high_end = np.where(first_low, s[0], s[-1]), np.where(first_low, s[-1], s[0])
+        real_low = np.where(first_low, real_first, real_last)
+        real_high = np.where(first_low, real_last, real_first)
+        tolerance = self.config.pipe_junction_tolerance_m
+        meets_low = real_high & (high_end < run_low + tolerance)
+        meets_high = real_low & (low_end > run_high - tolerance)
+        past_end = (((low_closed > 0) | meets_low) & (s_low < run_low - end_gap)) | (
+            ((high_closed > 0) | meets_high) & (s_high > run_high + end_gap)
         )
         return [runs[i] for i in np.flatnonzero(near & overlap & ~past_end)]
+
+    def duplicate_candidates(self, run: RunTrack) -> list[RunTrack]:
+        """Other confirmed runs nearly along ``run``'s axis whose seen extents overlap it by at
+        least ``run_merge_overlap_m`` (a cheap geometric filter before :func:`lines_d2`), and
+        that do not meet it at a node (two runs either side of a valve or a tee)."""
+        found = []
+        for other in self.runs:
+            if other is run or not other.confirmed or other.retired or _meet_at_node(run, other):
+                continue
+            cos = abs(float(other.direction_world @ run.direction_world))
+            if cos < _MERGE_MIN_COS or run_overlap(run, other) < self.config.run_merge_overlap_m:
+                continue
+            offset = other.point_world - run.point_world
+            lateral = offset - (offset @ run.direction_world) * run.direction_world
+            if lateral @ lateral <= self.config.search_radius_m**2:
+                found.append(other)
+        return found
 
     def determined(self, covariances: np.ndarray) -> bool:
         """Whether a pipe observation fixes its own axis: every sample precise in 3-D.
@@ -493,6 +545,61 @@ class Associator:
     def is_loop_closure(self, track: Track, frame: int) -> bool:
         """Whether matching a confirmed landmark unseen for ``loop_gap_keyframes`` closes a loop."""
         return track.confirmed and frame - track.last_frame >= self.config.loop_gap_keyframes
+
+
+def _meet_at_node(a: RunTrack, b: RunTrack) -> bool:
+    """Whether two runs share a node with each reaching away from it on its own side."""
+    flip = b.direction_world @ a.direction_world < 0.0
+    return any(
+        a.nodes[n] != (1 - b.nodes[n] if flip else b.nodes[n])
+        for n in a.nodes.keys() & b.nodes.keys()
+    )
+
+
+def extent_on(a: RunTrack, b: RunTrack) -> tuple[float, float]:
+    """``b``'s seen extent projected on ``a``'s axis (low, high), m."""
+    ends = b.point_world + np.outer([b.s_min, b.s_max], b.direction_world)
+    s = (ends - a.point_world) @ a.direction_world
+    return float(s.min()), float(s.max())
+
+
+def run_overlap(a: RunTrack, b: RunTrack) -> float:
+    """Length along ``a``'s axis over which the seen extents of two runs overlap (negative: the
+    gap between them), m."""
+    low, high = extent_on(a, b)
+    return min(a.s_max, high) - max(a.s_min, low)
+
+
+def lines_d2(
+    a: RunTrack,
+    b: RunTrack,
+    covariances: tuple[tuple[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]],
+    floor_m: float,
+    floor_rad: float,
+) -> float:
+    """Squared Mahalanobis distance (4 dof) between the axes of two runs, at their overlap.
+
+    ``covariances`` holds, for ``a`` then ``b``, the world covariances of the axis point
+    (3, 3) and of the unit direction (3, 3); ``floor_m`` and ``floor_rad`` are added across.
+    The offset is that of ``b``'s axis from ``a``'s at the middle of their overlap, the tilt
+    that of their directions (sign-aligned), both across ``a``'s axis.
+    """
+    (point_a, direction_a), (point_b, direction_b) = covariances
+    low, high = extent_on(a, b)
+    s_mid = 0.5 * (max(a.s_min, low) + min(a.s_max, high))
+    on_a = a.point_world + s_mid * a.direction_world
+    lever_b = float((on_a - b.point_world) @ b.direction_world)
+    on_b = b.point_world + lever_b * b.direction_world
+    basis = a.basis()
+    floor = np.eye(2)
+    offset_cov = (
+        basis.T @ (point_a + s_mid**2 * direction_a + point_b + lever_b**2 * direction_b) @ basis
+        + floor * floor_m**2
+    )
+    sign = 1.0 if b.direction_world @ a.direction_world >= 0.0 else -1.0
+    tilt = basis.T @ (sign * b.direction_world - a.direction_world)
+    tilt_cov = basis.T @ (direction_a + direction_b) @ basis + floor * floor_rad**2
+    return mahalanobis2(basis.T @ (on_b - on_a), offset_cov) + mahalanobis2(tilt, tilt_cov)
 
 
 def consistent_subset(

@@ -49,6 +49,8 @@ from landmarks.association import (
     axis_fit,
     chi2_gate,
     consistent_subset,
+    extent_on,
+    lines_d2,
 )
 from landmarks.map import build_map, point_id
 from landmarks.types import LandmarkMap
@@ -77,7 +79,11 @@ def _point_jacobian(rotation: np.ndarray, p_local: np.ndarray) -> np.ndarray:
     """d(T p)/d(xi) = R [-[p]x, I], (3, 6) for a point (3,) or (N, 3, 6) for points (N, 3),
     for a right perturbation of ``T`` with rotation ``rotation``."""
     skew = factors.skew(p_local)
-    return np.concatenate([rotation @ -skew, np.broadcast_to(rotation, skew.shape)], axis=-1)
+    jacobian = np.empty((*skew.shape[:-1], 6))
+    np.matmul(rotation, skew, out=jacobian[..., :3])
+    jacobian[..., :3] *= -1.0
+    jacobian[..., 3:] = rotation
+    return jacobian
 
 
 @dataclass
@@ -161,6 +167,7 @@ class Backend:
             "loop_closures_rejected": 0,
             "unattached": 0,
             "pipes_unmatched": 0,
+            "runs_merged": 0,
         }
 
     def base_T(self, frame_id: str) -> np.ndarray:
@@ -462,7 +469,11 @@ class Backend:
         samples_world = item.p_kf @ world_R_kf.T + np.asarray(pose.translation())
         covs_world = world_R_kf @ item.cov_kf @ world_R_kf.T
         drift = self._drift(item, item.p_kf.mean(axis=0))
-        run = forced or self.associator.match_run(samples_world, covs_world, drift)
+        observation = item.observation
+        assert isinstance(observation, PipeObservation)
+        run = forced or self.associator.match_run(
+            samples_world, covs_world, drift, observation.ends
+        )
         if run is None:
             if not self.associator.determined(covs_world):
                 self.stats["pipes_unmatched"] += 1
@@ -470,11 +481,11 @@ class Backend:
             run = self.associator.new_run(samples_world, covs_world, item.frame)
         assert isinstance(run, RunTrack)
         run.extend(samples_world)
-        _close_ends(run, item.observation, samples_world)
         # Pipes correct the vehicle only across their axis: no PCM, gating alone decides.
         self._route(run, item, None, np.zeros((3, 3)))
         if run.confirmed:
             self._tie_ends(run, item, samples_world, covs_world)
+            self._merge_duplicates(run)
 
     def _associate_plane(self, item: _Item, forced: Track | None) -> None:
         assert item.plane_kf is not None and item.plane_cov is not None
@@ -566,16 +577,88 @@ class Backend:
             )
             if node is None or not node.confirmed or node.id in run.nodes:
                 continue
-            s_node = float((node.p_world - run.point_world) @ run.direction_world)
-            high = abs(s_node - run.s_max) < abs(s_node - run.s_min)
+            high = run.nearer_high_end(node.p_world)
             if int(high) in run.nodes.values():
                 continue  # that end already has its node
-            run.nodes[node.id] = int(high)
-            self.graph.add(
-                factors.node_on_line_factor(
-                    node.key, run.key, self.config.factors.node_on_line_sigma_m
-                )
-            )
+            self._tie(run, node, high)
+
+    def _tie(self, run: RunTrack, node: PointTrack, high: bool) -> None:
+        """Put ``node`` on ``run``'s axis at its low or high end, which it closes."""
+        run.nodes[node.id] = int(high)
+        # Beyond a node lies another run (e.g. the next one of a straight line through it).
+        if high:
+            run.high_closed = True
+        else:
+            run.low_closed = True
+        assert node.key is not None and run.key is not None
+        factor = factors.node_on_line_factor(
+            node.key, run.key, self.config.factors.node_on_line_sigma_m
+        )
+        run.ties.append(self.graph.add(factor))
+
+    def _merge_duplicates(self, run: RunTrack) -> None:
+        """Merge into the older run any confirmed run found to be the same line: both axes
+        inside the chi-square gate of each other where their seen extents overlap.
+
+        Two views of one pipe make two runs when the second cannot be associated when it
+        comes (e.g. it reached past where the first was then believed to end); once the runs
+        grow into each other, the younger one's factors move to the older one. Checked once
+        a run is in iSAM2 and whenever it has grown by ``run_merge_overlap_m`` since.
+        """
+        cfg = self.config.association
+        length = run.s_max - run.s_min
+        if run.merge_checked_m and length < run.merge_checked_m + cfg.run_merge_overlap_m:
+            return
+        own = self._line_covariances(run)
+        if own is None:
+            return
+        run.merge_checked_m = length
+        gate = chi2_gate(cfg.gate_probability, 4)
+        for other in self.associator.duplicate_candidates(run):
+            theirs = self._line_covariances(other)
+            if theirs is None:
+                continue
+            floors = (cfg.track_sigma_floor_m, cfg.run_direction_sigma_floor_rad)
+            if lines_d2(run, other, (own, theirs), *floors) < gate:
+                keep, gone = (run, other) if run.id < other.id else (other, run)
+                self._absorb(keep, gone)
+                if gone is run:
+                    return
+
+    def _line_covariances(self, run: RunTrack) -> tuple[np.ndarray, np.ndarray] | None:
+        """World covariances of a run's axis point and of its direction (None while the run
+        is not yet in iSAM2)."""
+        assert run.key is not None
+        if not self.graph.isam.valueExists(run.key):
+            return None
+        world_R_line = self.graph.value(run.key).rotation().matrix()
+        marginal = self.graph.marginal(run.key)
+        # Rotating the line by (a, b, c) about its own axes moves its z axis by (b, -a, 0).
+        swap = np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
+        direction = world_R_line @ swap @ marginal[:3, :3] @ swap.T @ world_R_line.T
+        return world_R_line @ marginal[3:, 3:] @ world_R_line.T, direction
+
+    def _absorb(self, keep: RunTrack, gone: RunTrack) -> None:
+        """Move every factor of ``gone`` onto ``keep`` and retire ``gone``."""
+        for _, _, record in self._run_samples.pop(gone.id, []):
+            self.graph.remove(record)
+            _, item = record.tag
+            self._add_factor(keep, item)
+        for record in gone.ties:
+            self.graph.remove(record)
+        low, high = extent_on(keep, gone)
+        keep.s_min, keep.s_max = min(keep.s_min, low), max(keep.s_max, high)
+        points = self.associator.points
+        nodes = [t for kind in _NODE_KIND.values() for t in points[kind] if t.id in gone.nodes]
+        for node in nodes:
+            if node.id in keep.nodes or len(keep.nodes) >= 2 or not node.confirmed:
+                continue
+            high = keep.nearer_high_end(node.p_world)
+            if int(high) not in keep.nodes.values():
+                self._tie(keep, node, high)
+        # Its gauge prior alone keeps the retired variable determined.
+        gone.observations, gone.retired, gone.ties = 0, True, []
+        self.stats["runs_merged"] += 1
 
     def _tie_hole(self, hole: PointTrack) -> None:
         """Tie a hole to the confirmed panel it lies on (chi-square on the plane distance)."""
@@ -784,19 +867,6 @@ class _Estimate:
     def plane(self, track: PlaneTrack) -> tuple[np.ndarray, float, np.ndarray | None]:
         normal, distance = factors.plane_parts(self.backend._value(track.key))
         return normal, distance, self._marginal(track.key)
-
-
-def _close_ends(run: RunTrack, observation: LandmarkObservation, samples_world: np.ndarray) -> None:
-    """Mark the ends of ``run`` where ``observation`` saw a real end (not one cut by its view)."""
-    assert isinstance(observation, PipeObservation)
-    for end, sample in zip(observation.ends, samples_world[[0, -1]], strict=True):
-        if end == PipeEnd.CUT:
-            continue
-        s_end = float((sample - run.point_world) @ run.direction_world)
-        if abs(s_end - run.s_max) < abs(s_end - run.s_min):
-            run.high_closed = True
-        else:
-            run.low_closed = True
 
 
 def _subtype(observation: PointObservation) -> str | None:

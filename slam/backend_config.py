@@ -143,7 +143,22 @@ class AssociationConfig(BaseModel):
         description="largest gap along the axis between a pipe observation and its run, m",
     )
     pipe_end_gap_m: float = Field(
-        0.2, ge=0.0, description="the same past a run's end where a node was seen, m"
+        0.2,
+        ge=0.0,
+        description="the same past a run's end where a node was seen or the observation claims "
+        "a real end, m",
+    )
+    pipe_junction_tolerance_m: float = Field(
+        0.5,
+        ge=0.0,
+        description="an observation with a real end at most this far inside a run's end, the "
+        "rest past it, meets the run there (a junction) rather than continuing it, m",
+    )
+    run_merge_overlap_m: float = Field(
+        0.3,
+        gt=0.0,
+        description="two confirmed runs on one line (chi-square gate on their axes) whose seen "
+        "extents overlap by at least this are one pipe seen twice and are merged, m",
     )
     loop_gap_keyframes: int = Field(
         30,
