@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import math
 import zlib
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -126,6 +127,17 @@ def inside_bores(
     along = np.einsum("...i,...i->...", rel, axis_world)
     radial = np.linalg.norm(rel - along[..., None] * axis_world, axis=-1)
     return (along >= 0.0) & (along <= length_m) & (radial < radius_m)
+
+
+def stack_bores(runs: Sequence[PipeRun]) -> tuple[np.ndarray, ...]:
+    """The bores of ``runs`` stacked for ``inside_bores``: starts and unit axes (K, 3),
+    lengths and radii (K,); K may be 0."""
+    return (
+        np.array([run.p0_world for run in runs], float).reshape(-1, 3),
+        np.array([run.direction_world for run in runs], float).reshape(-1, 3),
+        np.array([run.length_m for run in runs], float),
+        np.array([run.diameter_m / 2 for run in runs], float),
+    )
 
 
 def _make_seabed(cfg: WorldConfig, rng: np.random.Generator) -> Seabed:

@@ -36,7 +36,7 @@ from frontends.observations import (
 )
 from landmarks.types import MapPoint, NetPanel
 from sim.config import OracleConfig, OracleSensorConfig
-from sim.layout import World, inside_bores, inside_pipe
+from sim.layout import World, inside_bores, inside_pipe, stack_bores
 
 ORACLE_SENSORS = ("stereo", "sonar", "camera", "lidar")
 _VISIBILITY_STEP_M = 0.02
@@ -150,12 +150,7 @@ class Oracle:
             ]
         )
         # Every bore, to tell in one go which runs the sensor is inside.
-        self._bores = (
-            np.array([run.p0_world for run in self.runs]).reshape(-1, 3),
-            np.array([run.direction_world for run in self.runs]).reshape(-1, 3),
-            np.array([run.length_m for run in self.runs]),
-            np.array([run.diameter_m / 2 for run in self.runs]),
-        )
+        self._bores = stack_bores(self.runs)
 
     def sensor_config(self, sensor: str) -> OracleSensorConfig:
         """The oracle config of one sensor."""

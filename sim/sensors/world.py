@@ -14,7 +14,7 @@ import numpy as np
 
 from landmarks.types import LandmarkMap, PipeRun
 from sim.config import WorldConfig
-from sim.layout import Seabed, inside_bores
+from sim.layout import Seabed, inside_bores, stack_bores
 from sim.sensors.config import WorldMeshConfig
 from sim.sensors.labels import LabelClass
 from sim.sensors.meshes import Mesh, ellipsoid, grid_triangles
@@ -36,15 +36,8 @@ class SimWorld:
 
     @cached_property
     def _sewer_bores(self) -> tuple[np.ndarray, ...]:
-        """The sewer bores stacked for ``inside_bores``: starts and unit axes (K, 3), lengths
-        and radii (K,)."""
-        runs = [self.gt_map.pipe_runs[i] for i in self.sewer_runs]
-        return (
-            np.array([run.p0_world for run in runs], float).reshape(-1, 3),
-            np.array([run.direction_world for run in runs], float).reshape(-1, 3),
-            np.array([run.length_m for run in runs], float),
-            np.array([run.diameter_m / 2 for run in runs], float),
-        )
+        """The sewer bores stacked for ``inside_bores``."""
+        return stack_bores([self.gt_map.pipe_runs[i] for i in self.sewer_runs])
 
     def inside_sewer(self, p_world: np.ndarray) -> np.ndarray:
         """Mask of the points (N, 3) inside the bore of a sewer run."""
