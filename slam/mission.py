@@ -184,6 +184,38 @@ class Mission:
         ``expected_types`` maps a topic to the message types accepted for it; a topic of
         another type is refused before any message is read.
         """
+        for connection, timestamp, raw in self._raw(topics, expected_types, start_ns, stop_ns):
+            yield self._decode(connection, timestamp, raw)
+
+    def nth_message(
+        self, topic: str, expected_types: Sequence[str], index: int, config_field: str
+    ) -> StampedMessage:
+        """The ``index``-th message (0-based) of ``topic``, decoding only that one;
+        MissionError naming the topic, the config field that chose it and the available topics
+        when it is absent, or the count when it has fewer messages."""
+        if not self.has_topic(topic):
+            available = sorted({c.topic for c in self.reader.connections})
+            raise MissionError(
+                f"{self.path}: no topic {topic!r} ({config_field}); topics are {available}"
+            )
+        count = 0
+        for connection, timestamp, raw in self._raw([topic], {topic: expected_types}):
+            if count == index:
+                return self._decode(connection, timestamp, raw)
+            count += 1
+        raise MissionError(
+            f"{self.path}: topic {topic!r} has {count} messages, asked for index {index}"
+        )
+
+    def _raw(
+        self,
+        topics: Iterable[str],
+        expected_types: dict[str, Sequence[str]] | None = None,
+        start_ns: int | None = None,
+        stop_ns: int | None = None,
+    ) -> Iterator[tuple[Any, int, bytes]]:
+        """``(connection, log time ns, serialised message)`` of ``topics`` in log-time order,
+        after refusing a topic whose type ``expected_types`` does not accept."""
         topics = list(topics)
         for topic in topics:
             msgtype = self.topic_type(topic)
@@ -197,42 +229,26 @@ class Mission:
         iterator = self.reader.messages(connections=connections, start=start_ns, stop=stop_ns)
         while True:
             try:
-                connection, timestamp, raw = next(iterator)
+                item = next(iterator)
             except StopIteration:
                 return
             except Exception as error:
                 raise MissionError(
                     f"{self.path}: recording is damaged or truncated ({_short(error)})"
                 ) from None
-            try:
-                message = self.reader.deserialize(raw, connection.msgtype)
-            except Exception as error:
-                raise MissionError(
-                    f"{self.path}: cannot decode a {connection.msgtype} message "
-                    f"on {connection.topic!r} "
-                    f"at {timestamp} ns ({_short(error)})"
-                ) from None
-            yield StampedMessage(connection.topic, connection.msgtype, timestamp, message)
+            yield item
 
-    def nth_message(
-        self, topic: str, expected_types: Sequence[str], index: int, config_field: str
-    ) -> StampedMessage:
-        """The ``index``-th message (0-based) of ``topic``; MissionError naming the topic, the
-        config field that chose it and the available topics when it is absent, or the count
-        when it has fewer messages."""
-        if not self.has_topic(topic):
-            available = sorted({c.topic for c in self.reader.connections})
+    def _decode(self, connection: Any, timestamp: int, raw: bytes) -> StampedMessage:
+        """One serialised message decoded; MissionError naming its type, topic and time."""
+        try:
+            message = self.reader.deserialize(raw, connection.msgtype)
+        except Exception as error:
             raise MissionError(
-                f"{self.path}: no topic {topic!r} ({config_field}); topics are {available}"
-            )
-        count = 0
-        for item in self.messages([topic], {topic: expected_types}):
-            if count == index:
-                return item
-            count += 1
-        raise MissionError(
-            f"{self.path}: topic {topic!r} has {count} messages, asked for index {index}"
-        )
+                f"{self.path}: cannot decode a {connection.msgtype} message "
+                f"on {connection.topic!r} "
+                f"at {timestamp} ns ({_short(error)})"
+            ) from None
+        return StampedMessage(connection.topic, connection.msgtype, timestamp, message)
 
 
 def _short(error: BaseException) -> str:
