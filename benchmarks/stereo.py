@@ -58,7 +58,7 @@ from frontends.uib import (  # noqa: E402
     FRAME_COUNT,
     PIPE_FRAMES,
     axis_spread,
-    pairs_within,
+    close_pair_agreement,
     read_poses,
     read_stamps,
     uib_root,
@@ -97,12 +97,9 @@ def real_part(frontend: StereoFrontend, out_dir: Path | None, frames: list[int])
     spread = axis_spread(axes) if len(axes) >= 2 else None
     # The poses hold only between frames close in time (frontends.uib): per pair, the angle
     # between the two axes and the larger midpoint offset from their common line.
-    close = []
-    for i, j in pairs_within(read_stamps(root / "graph_vertices.txt"), sorted(axes),
-                             CONSISTENT_GAP_S):
-        pair = axis_spread({i: axes[i], j: axes[j]})
-        close.append({"frames": [i, j], "angle_deg": round(pair.consecutive_angle_deg[0], 1),
-                      "offset_m": round(max(pair.offset_to_line_m), 3)})
+    close = [{"frames": list(pair.frames), "angle_deg": round(pair.angle_deg, 1),
+              "offset_m": round(pair.offset_m, 3)}
+             for pair in close_pair_agreement(axes, read_stamps(root / "graph_vertices.txt"))]
     return {"rows": rows, "spread": spread, "close_pairs": close, "times": times}
 
 

@@ -22,7 +22,7 @@ nearly planar motion) and lowers their translation residual only from 7.6 to 4.7
 The poses drift: every confirmed pair is at most 8.5 s apart; frames further apart in time
 that the poses place over the same ground do not coincide (e.g. frames 18 and 24, 32 s apart,
 same footprint, fewer than 10 % of the points within 5 cm). So consistency in the world frame
-is a claim about frames close in time (``pairs_within``), not about the whole dive.
+is a claim about frames close in time (``close_pair_agreement``), not about the whole dive.
 """
 
 from __future__ import annotations
@@ -82,11 +82,6 @@ def read_stamps(path: Path) -> dict[int, float]:
     return {int(fields[1]): float(fields[0]) for fields in _vertex_rows(path)}
 
 
-def pairs_within(stamps: dict[int, float], frames: list[int], max_gap_s: float
-                 ) -> list[tuple[int, int]]:
-    """Pairs of ``frames`` (ascending ids) at most ``max_gap_s`` apart in time."""
-    return [(a, b) for a, b in itertools.combinations(sorted(frames), 2)
-            if abs(stamps[b] - stamps[a]) <= max_gap_s]
 
 
 @dataclass(frozen=True)
@@ -118,3 +113,26 @@ def axis_spread(axes_world: dict[int, tuple[np.ndarray, np.ndarray]]) -> AxisSpr
     consecutive = [float(np.degrees(np.arccos(min(1.0, abs(a @ b)))))
                    for a, b in itertools.pairwise(dirs)]
     return AxisSpread(len(ids), angles.tolist(), offsets.tolist(), consecutive)
+
+
+@dataclass(frozen=True)
+class PairAgreement:
+    """How the pipe axes of two frames placed at their poses agree (world frame)."""
+
+    frames: tuple[int, int]  # ascending ids
+    angle_deg: float  # between the two axes
+    offset_m: float  # the larger midpoint offset from their common line
+
+
+def close_pair_agreement(axes_world: dict[int, tuple[np.ndarray, np.ndarray]],
+                         stamps: dict[int, float], max_gap_s: float = CONSISTENT_GAP_S
+                         ) -> list[PairAgreement]:
+    """The agreement of every pair of frames of ``axes_world`` (one axis ``(p0, p1)`` per frame
+    id) at most ``max_gap_s`` apart in time (``stamps``, seconds): where the poses hold."""
+    out = []
+    for a, b in itertools.combinations(sorted(axes_world), 2):
+        if abs(stamps[b] - stamps[a]) <= max_gap_s:
+            pair = axis_spread({a: axes_world[a], b: axes_world[b]})
+            out.append(PairAgreement((a, b), pair.consecutive_angle_deg[0],
+                                     max(pair.offset_to_line_m)))
+    return out

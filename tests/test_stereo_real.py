@@ -20,7 +20,7 @@ from frontends.uib import (
     FRAME_COUNT,
     PIPE_FRAMES,
     axis_spread,
-    pairs_within,
+    close_pair_agreement,
     read_poses,
     read_stamps,
     uib_root,
@@ -94,18 +94,16 @@ def test_frames_close_in_time_give_one_pipe(results):
     off their common line; read as here, every pair is within 0.17 m."""
     path = ROOT / "graph_vertices.txt"
     axes = _world_axes(results, read_poses(path))
-    pairs = pairs_within(read_stamps(path), list(PIPE_FRAMES), CONSISTENT_GAP_S)
-    assert {(8, 9), (9, 10), (16, 19)} <= set(pairs)
+    pairs = close_pair_agreement(axes, read_stamps(path), CONSISTENT_GAP_S)
+    assert {(8, 9), (9, 10), (16, 19)} <= {pair.frames for pair in pairs}
     spread = axis_spread(axes)
     print(f"\naxis spread over {spread.frames} frames: angle to the mean direction "
           f"{np.round(spread.angle_to_mean_deg, 1)} deg, midpoint offsets from the common line "
           f"{np.round(spread.offset_to_line_m, 2)} m")
-    for a, b in pairs:
-        pair = axis_spread({a: axes[a], b: axes[b]})
-        print(f"frames {a}-{b}: {pair.consecutive_angle_deg[0]:.1f} deg, "
-              f"{max(pair.offset_to_line_m):.2f} m")
-        assert pair.consecutive_angle_deg[0] < 25.0, (a, b)
-        assert max(pair.offset_to_line_m) < 0.25, (a, b)
+    for pair in pairs:
+        print(f"frames {pair.frames}: {pair.angle_deg:.1f} deg, {pair.offset_m:.2f} m")
+        assert pair.angle_deg < 25.0, pair.frames
+        assert pair.offset_m < 0.25, pair.frames
 
 
 @pytest.mark.parametrize("pair", [(5, 6), (8, 9), (19, 20)])
