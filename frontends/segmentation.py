@@ -206,7 +206,7 @@ class _CylinderFitter:
               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(shell mask, radial distance, t) of every point for one cylinder; with
         ``thin_flanks`` the shell's half-width follows the direction (``shell_halfwidth``),
-        else it is the widest everywhere (``shell_tolerance``)."""
+        else it is the top's (``shell_tolerance``: range noise only) everywhere."""
         # rel = x - p expanded as in ``support``: t = x.d - p.d, |radial|^2 = |rel|^2 - t^2 and
         # radial.x = |x|^2 - p.x - t (x.d), from one (N, 3) @ (3, 2) product.
         xp, xd = (self.xyz64 @ np.column_stack((point, direction))).T
@@ -493,8 +493,12 @@ def patches(xyz: np.ndarray, tree: cKDTree, members: np.ndarray, rng: np.random.
     randomly drawn member each, pieces short enough to be straight pipe."""
     radius = 2.5 * cfg.pipe_radius_range_m[1]
     picks = members[rng.choice(len(members), min(cfg.patch_seeds, len(members)), replace=False)]
-    return [np.intersect1d(tree.query_ball_point(centre, radius), members)
-            for centre in xyz[picks]]
+    # Membership through a mask over the sorted balls: the indices np.intersect1d gives, without
+    # its sorting of both sets per patch (most of the time patches took).
+    is_member = np.zeros(len(xyz), bool)
+    is_member[members] = True
+    balls = tree.query_ball_point(xyz[picks], radius, return_sorted=True)
+    return [ball[is_member[ball]] for ball in map(np.asarray, balls)]
 
 
 def _same_axis(a: tuple, b: tuple) -> bool:
@@ -563,7 +567,8 @@ def find_pipes(xyz: np.ndarray, rgb: np.ndarray | None, cfg: StereoConfig) -> li
         free = np.flatnonzero(reach > cfg.fitting_radii)
         index = np.full(len(pts), -1)
         index[free] = np.arange(len(free))
-        rest = np.flatnonzero(salient & (reach > cfg.valve_reach_radii))
+        # Taken among the free points (the seeds index ``free``), whatever the two reaches.
+        rest = free[salient[free] & (reach[free] > cfg.valve_reach_radii)]
         extra = []
         for region in _components(pts, rest, cfg.grow_radius_m, cfg.min_pipe_points):
             extra += [(index[region], None)] + [(index[local], None) for local in
