@@ -127,14 +127,18 @@ class RunTrack(Track):
         """(3, 2) two unit vectors across the axis."""
         return _across(self.direction_world)
 
+    def along(self, p_world: np.ndarray) -> Any:
+        """Position s of points (..., 3) projected on the axis, m (a float for one point)."""
+        return (p_world - self.point_world) @ self.direction_world
+
     def nearer_high_end(self, p_world: np.ndarray) -> bool:
         """Whether ``p_world`` projects nearer the high-s end of the seen extent than the low."""
-        s = float((p_world - self.point_world) @ self.direction_world)
+        s = float(self.along(p_world))
         return abs(s - self.s_max) < abs(s - self.s_min)
 
     def extend(self, samples_world: np.ndarray) -> None:
         """Grow the seen extent with new samples."""
-        s = (samples_world - self.point_world) @ self.direction_world
+        s = self.along(samples_world)
         self.s_min, self.s_max = min(self.s_min, float(s.min())), max(self.s_max, float(s.max()))
 
 
@@ -413,17 +417,20 @@ class Associator:
         s_low, s_high = s.min(axis=0), s.max(axis=0)
         gap, end_gap = self.config.pipe_max_gap_m, self.config.pipe_end_gap_m
         overlap = (s_high >= run_low - gap) & (s_low <= run_high + gap)
-        # The observation's ends in each run's order along the axis, and whether they are real.
-        first_low = s[0] <= s[-1]
+        closed_low, closed_high = low_closed > 0, high_closed > 0
         real_first, real_last = (end != PipeEnd.CUT for end in ends)
-        low_end, high_end = np.where(first_low, s[0], s[-1]), np.where(first_low, s[-1], s[0])
-        real_low = np.where(first_low, real_first, real_last)
-        real_high = np.where(first_low, real_last, real_first)
-        tolerance = self.config.pipe_junction_tolerance_m
-        meets_low = real_high & (high_end < run_low + tolerance)
-        meets_high = real_low & (low_end > run_high - tolerance)
-        past_end = (((low_closed > 0) | meets_low) & (s_low < run_low - end_gap)) | (
-            ((high_closed > 0) | meets_high) & (s_high > run_high + end_gap)
+        if real_first or real_last:  # else the observation meets no run at a junction
+            # The observation's ends in each run's order along the axis, and whether real.
+            first_low = s[0] <= s[-1]
+            low_end = np.where(first_low, s[0], s[-1])
+            high_end = np.where(first_low, s[-1], s[0])
+            real_low = np.where(first_low, real_first, real_last)
+            real_high = np.where(first_low, real_last, real_first)
+            tolerance = self.config.pipe_junction_tolerance_m
+            closed_low = closed_low | (real_high & (high_end < run_low + tolerance))
+            closed_high = closed_high | (real_low & (low_end > run_high - tolerance))
+        past_end = (closed_low & (s_low < run_low - end_gap)) | (
+            closed_high & (s_high > run_high + end_gap)
         )
         return [runs[i] for i in np.flatnonzero(near & overlap & ~past_end)]
 
@@ -559,7 +566,7 @@ def _meet_at_node(a: RunTrack, b: RunTrack) -> bool:
 def extent_on(a: RunTrack, b: RunTrack) -> tuple[float, float]:
     """``b``'s seen extent projected on ``a``'s axis (low, high), m."""
     ends = b.point_world + np.outer([b.s_min, b.s_max], b.direction_world)
-    s = (ends - a.point_world) @ a.direction_world
+    s = a.along(ends)
     return float(s.min()), float(s.max())
 
 
@@ -588,7 +595,7 @@ def lines_d2(
     low, high = extent_on(a, b)
     s_mid = 0.5 * (max(a.s_min, low) + min(a.s_max, high))
     on_a = a.point_world + s_mid * a.direction_world
-    lever_b = float((on_a - b.point_world) @ b.direction_world)
+    lever_b = float(b.along(on_a))
     on_b = b.point_world + lever_b * b.direction_world
     basis = a.basis()
     floor = np.eye(2)

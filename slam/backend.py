@@ -614,11 +614,11 @@ class Backend:
             return
         run.merge_checked_m = length
         gate = chi2_gate(cfg.gate_probability, 4)
+        floors = (cfg.track_sigma_floor_m, cfg.run_direction_sigma_floor_rad)
         for other in self.associator.duplicate_candidates(run):
             theirs = self._line_covariances(other)
             if theirs is None:
                 continue
-            floors = (cfg.track_sigma_floor_m, cfg.run_direction_sigma_floor_rad)
             if lines_d2(run, other, (own, theirs), *floors) < gate:
                 keep, gone = (run, other) if run.id < other.id else (other, run)
                 self._absorb(keep, gone)
