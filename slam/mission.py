@@ -437,24 +437,32 @@ class MissionWriter:
                 self._queue.put(None)
                 self._thread.join()
                 self._thread = None
+            if exc is not None:
+                self._abort(exc)
+                return
             try:
                 self._writer.close()
-            except Exception as error:
-                if exc is not None:  # the ``with`` block's own exception goes on, not this
-                    exc.add_note(f"{self.path}: closing the writer failed too: {error!r}")
-                    return
+            except Exception:
                 self._raise_writer_error()  # the failure the close's own follows from
                 raise
-            if exc is None:
-                self._raise_writer_error()
-                written = sorted((self._tmp_root / "bag").glob("*.mcap"))
-                if len(written) != 1:
-                    raise MissionError(
-                        f"{self.path}: rosbags wrote {len(written)} mcap files, expected 1"
-                    )
-                os.replace(written[0], self.path)
+            self._raise_writer_error()
+            written = sorted((self._tmp_root / "bag").glob("*.mcap"))
+            if len(written) != 1:
+                raise MissionError(
+                    f"{self.path}: rosbags wrote {len(written)} mcap files, expected 1"
+                )
+            os.replace(written[0], self.path)
         finally:
             self._remove_tmp()
+
+    def _abort(self, exc: BaseException) -> None:
+        """Drop the file after the ``with`` block raised ``exc``: rosbags' ``abort`` closes it
+        without writing the index and metadata a discarded file does not need. A failure here
+        becomes a note on ``exc``, which goes on."""
+        try:
+            self._writer.abort()
+        except Exception as error:
+            exc.add_note(f"{self.path}: aborting the writer failed too: {error!r}")
 
 
 # ---------------------------------------------------------------- message helpers

@@ -22,18 +22,22 @@ def test_a_failing_open_leaves_no_temporary_folder(tmp_path, monkeypatch):
     assert list(tmp_path.iterdir()) == []
 
 
-def test_a_failing_close_does_not_replace_the_blocks_exception(tmp_path, monkeypatch):
-    def broken_close(self):
-        raise RuntimeError("close failed")
+def test_a_failing_abort_does_not_replace_the_blocks_exception(tmp_path, monkeypatch):
+    def broken_abort(self):
+        raise RuntimeError("abort failed")
 
-    monkeypatch.setattr(Writer, "close", broken_close)
+    def close_must_not_run(self):
+        raise AssertionError("a discarded file is aborted, not closed")
+
+    monkeypatch.setattr(Writer, "abort", broken_abort)
+    monkeypatch.setattr(Writer, "close", close_must_not_run)
     with (
         pytest.raises(KeyError, match="the block's own") as raised,
         MissionWriter(tmp_path / "m.mcap") as writer,
     ):
         writer.add_topic("/x", "std_msgs/msg/String")
         raise KeyError("the block's own")
-    assert any("close failed" in note for note in raised.value.__notes__)
+    assert any("abort failed" in note for note in raised.value.__notes__)
     assert list(tmp_path.iterdir()) == []
 
 
