@@ -30,7 +30,6 @@ Labels: 0 background, 1 pipe, 2 valve (the classes of seed 000).
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import cached_property
 
 import numpy as np
 from scipy import ndimage
@@ -163,11 +162,15 @@ def _fit_circle(
     radius = float(np.clip(init[1], r_min, r_max))
     for _ in range(5):
         diff = q - centre
-        dist = np.maximum(np.linalg.norm(diff, axis=1), 1e-9)
+        dist = np.maximum(np.sqrt(np.einsum("ij,ij->i", diff, diff)), 1e-9)
         np.divide(-diff, dist[:, None], out=a[:, :2])
-        step, *_ = np.linalg.lstsq(a, -(dist - radius), rcond=None)
+        # The 3x3 normal equations (the same step as lstsq, at a fraction of its overhead; the
+        # tiny ridge keeps a degenerate sample solvable).
+        step = np.linalg.solve(a.T @ a + 1e-12 * np.eye(3), a.T @ (radius - dist))
         centre = centre + step[:2]
         radius = float(np.clip(radius + step[2], r_min, r_max))
+        if abs(step[0]) + abs(step[1]) + abs(step[2]) < 1e-6:
+            break  # converged to well under the noise
     return centre, radius
 
 
@@ -187,20 +190,22 @@ class _CylinderFitter:
         # a cheap first cut before the direction-dependent width.
         self.widest = cfg.shell_tolerance_m + 2.0 * np.sqrt(np.maximum(*self.noise2))
         self.r_min, self.r_max = cfg.pipe_radius_range_m
-
-    @cached_property
-    def norm2(self) -> np.ndarray:
-        """|x|^2 of every point (for the expanded distances of ``support`` and ``refine``)."""
-        return np.einsum("ij,ij->i", self.xyz64, self.xyz64)
-
-    @cached_property
-    def range_m(self) -> np.ndarray:
-        """|x| of every point: its distance along the viewing ray, m."""
-        return np.sqrt(self.norm2)
+        # |x|^2 of every point (for the expanded distances of ``support`` and ``shell``) and |x|,
+        # its distance along the viewing ray.
+        self.norm2 = np.einsum("ij,ij->i", self.xyz64, self.xyz64)
+        self.range_m = np.sqrt(self.norm2)
 
     def subset(self, idx: np.ndarray) -> _CylinderFitter:
-        """A fitter of the points ``idx`` alone."""
-        return _CylinderFitter(self.xyz[idx], self.normals[idx], self.salient[idx], self.cfg)
+        """A fitter of the points ``idx`` alone (its per-point noise sliced from this one's
+        rather than computed again: refine takes a subset each call)."""
+        if np.asarray(idx).dtype == bool:
+            idx = np.flatnonzero(idx)  # one pass over the mask, not one an array
+        sub = object.__new__(_CylinderFitter)
+        sub.cfg, sub.r_min, sub.r_max = self.cfg, self.r_min, self.r_max
+        for name in ("xyz", "normals", "salient", "xyz64", "tol", "widest", "norm2", "range_m"):
+            setattr(sub, name, getattr(self, name)[idx])
+        sub.noise2 = (self.noise2[0][idx], self.noise2[1][idx])
+        return sub
 
     def shell(self, point, direction, radius, thin_flanks: bool = True
               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -260,13 +265,17 @@ class _CylinderFitter:
         residual = np.abs(dist - radius)
         in_shell = (residual < self.widest) & (toward < 0.0)
         h, n = np.nonzero(in_shell)
-        in_shell[h, n] = residual[h, n] < shell_halfwidth(
+        thin = residual[h, n] < shell_halfwidth(
             toward[h, n] / (dist[h, n] * self.range_m[n]), (self.noise2[0][n], self.noise2[1][n]),
             self.cfg)
-        normal_dot = (np.sum(xyz * self.normals, 1) - point @ self.normals.T
-                      - t.T * (direction @ self.normals.T))
-        agree = normal_dot / dist > np.cos(np.radians(2.0 * self.cfg.max_normal_error_deg))
-        return np.sum(in_shell & agree, axis=1)
+        # The normals' test only at the (hypothesis, point) pairs in a shell, not over all of
+        # them: radial.n = rel.n - t (d.n).
+        h, n = h[thin], n[thin]
+        normals = self.normals[n]
+        normal_dot = (np.einsum("ij,ij->i", xyz[n] - point[h], normals)
+                      - t[n, h] * np.einsum("ij,ij->i", direction[h], normals))
+        agree = normal_dot / dist[h, n] > np.cos(np.radians(2.0 * self.cfg.max_normal_error_deg))
+        return np.bincount(h[agree], minlength=len(hypotheses))
 
     def refine(
         self, members: np.ndarray, start: tuple | None = None, iterations: int = 3,
@@ -300,7 +309,7 @@ class _CylinderFitter:
         near = rel2 - along**2 < reach**2
         sub = self.subset(near)
         cylinder = None
-        for _ in range(iterations):
+        for iteration in range(iterations):
             u, v = _basis(direction)
             # A few hundred points pin a circle down as well as thousands.
             sample = pts[:: max(1, len(pts) // 400)] - centroid
@@ -315,6 +324,8 @@ class _CylinderFitter:
             keep = in_shell & (t >= lo) & (t <= hi)
             rms = float(np.sqrt(np.mean((dist[keep] - radius) ** 2)))
             cylinder = Cylinder(point, direction, radius, (lo, hi), rms)
+            if iteration == iterations - 1:
+                break  # the update below would go unused
             if colour:
                 on_pipe = keep & sub.salient
                 if on_pipe.sum() >= self.cfg.min_pipe_points:
@@ -536,7 +547,7 @@ def find_pipes(xyz: np.ndarray, rgb: np.ndarray | None, cfg: StereoConfig) -> li
     if hypotheses:
         # Rank on an eighth of the points, refine only the best few.
         sub = rng.choice(len(pts), max(len(pts) // 8, 1), replace=False)
-        coarse = _CylinderFitter(pts[sub], fitter.normals[sub], salient[sub], cfg)
+        coarse = fitter.subset(sub)
         support = coarse.support(hypotheses)
         chosen: list[tuple] = []
         for h in np.argsort(support)[::-1]:

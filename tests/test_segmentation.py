@@ -1,0 +1,74 @@
+"""Geometric segmentation internals (frontends.segmentation): the fitter's subsets, the
+hypotheses' support and the circle fit (seeded, synthetic)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from frontends.config import StereoConfig
+from frontends.segmentation import _CylinderFitter, _fit_circle, estimate_normals
+
+CFG = StereoConfig()
+
+
+def _seabed_and_pipe(rng: np.random.Generator) -> np.ndarray:
+    """Points of a gently sloping seabed 1.6 m below the sensor with a 5 cm pipe on it (optical
+    frame, z forward), with 2 mm of noise, voxel-like spacing 12 mm."""
+    x, y = np.meshgrid(np.arange(-0.5, 0.5, 0.012), np.arange(-0.4, 0.4, 0.012))
+    x, y = x.ravel(), y.ravel()
+    z = 1.6 + 0.05 * x
+    pipe = np.abs(y) < 0.05
+    z[pipe] -= np.sqrt(0.05**2 - y[pipe] ** 2)  # the pipe's top, towards the sensor
+    return np.column_stack((x, y, z)) + rng.normal(0.0, 0.002, (len(x), 3))
+
+
+def test_fitter_subset_matches_a_fresh_fitter():
+    xyz = _seabed_and_pipe(np.random.default_rng(3)).astype(np.float32)
+    normals = estimate_normals(xyz, CFG.normal_knn)
+    salient = np.arange(len(xyz)) % 3 == 0
+    fitter = _CylinderFitter(xyz, normals, salient, CFG)
+    mask = xyz[:, 0] > 0.2
+    for idx in (mask, np.flatnonzero(mask)):
+        sub = fitter.subset(idx)
+        fresh = _CylinderFitter(xyz[mask], normals[mask], salient[mask], CFG)
+        for name in ("xyz", "xyz64", "normals", "salient", "tol", "widest", "norm2", "range_m"):
+            assert np.array_equal(getattr(sub, name), getattr(fresh, name)), name
+        assert np.array_equal(sub.noise2[0], fresh.noise2[0])
+        assert np.array_equal(sub.noise2[1], fresh.noise2[1])
+    # The same cylinder fits either way.
+    members = np.flatnonzero(np.abs(xyz[mask][:, 1]) < 0.04)
+    a, b = sub.refine(members), fresh.refine(members)
+    assert a is not None and np.allclose(a.point, b.point) and a.radius == b.radius
+
+
+def test_fit_circle_recovers_a_visible_arc():
+    rng = np.random.default_rng(4)
+    angle = rng.uniform(np.radians(30), np.radians(150), 300)  # the top third, as seen
+    centre, radius = np.array([0.3, -0.1]), 0.05
+    q = centre + radius * np.column_stack((np.cos(angle), np.sin(angle)))
+    q += rng.normal(0.0, 0.001, q.shape)
+    got_centre, got_radius = _fit_circle(q, 0.02, 0.125)
+    assert abs(got_radius - radius) < 0.003
+    assert np.linalg.norm(got_centre - centre) < 0.003
+    # The radius stays in the allowed range even when the arc asks for more.
+    assert _fit_circle(q, 0.02, 0.04)[1] == 0.04
+
+
+def test_support_ranks_the_true_cylinder_first():
+    xyz = _seabed_and_pipe(np.random.default_rng(5)).astype(np.float32)
+    fitter = _CylinderFitter(xyz, estimate_normals(xyz, CFG.normal_knn),
+                             np.zeros(len(xyz), bool), CFG)
+    along = np.array([1.0, 0.0, 0.05]) / np.linalg.norm([1.0, 0.0, 0.05])
+    axis = np.array([0.0, 0.0, 1.6])  # the pipe's axis: its radius below its top
+    beside, wider = axis + np.array([0.0, 0.08, 0.0]), axis + np.array([0.0, 0.0, -0.05])
+    hypotheses = [(axis, along, 0.05), (beside, along, 0.05), (wider, along, 0.1)]
+    support = fitter.subset(np.arange(0, len(xyz), 8)).support(hypotheses)
+    assert support[0] > 2 * max(support[1], support[2])
+    # The points of the true cylinder's shell whose normals agree, counted directly.
+    sub = fitter.subset(np.arange(0, len(xyz), 8))
+    in_shell, dist, _ = sub.shell(axis, along, 0.05)
+    rel = sub.xyz64 - axis
+    radial = (rel - np.outer(rel @ along, along)) / dist[:, None]
+    agree = np.einsum("ij,ij->i", radial, sub.normals) > np.cos(
+        np.radians(2.0 * CFG.max_normal_error_deg))
+    assert support[0] == np.sum(in_shell & agree)
