@@ -22,9 +22,16 @@ Steps (defaults from the authors' public code, see ``StereoConfig``):
    15 degrees are one run (a piece too short to have a direction joins a run whose axis runs
    through it), lengthened over clusters too small for instances that lie in line (and united
    again where they now meet); then cut again at valves and at tees (junctions where runs of
-   two directions meet, and runs ending on another's side); elbows and tees moved to where
+   two directions meet, and runs ending on another's side; none at a valve, nor elbows: a
+   valve labelled pipe makes skeleton junctions and bends); elbows and tees moved to where
    the runs' axes meet (an elbow no two runs of two directions reach is dropped); run ends at
    an elbow or tee taken to it, free ends to where the pipe's points along the axis stop;
+   before the cut, valves the segmentation missed (a run drawn through them): where the
+   cloud around a run bulges to a valve body's width (measured on the pipe as the cloud shows
+   it, any labels), the valve models registered there as to a labelled valve (step 3), and a
+   labelled valve on a run the cloud shows plain there (no body beside it) dropped; run ends
+   at a valve seen whole taken back to where its points begin; free ends of two instances'
+   runs meeting where their axes cross are an elbow;
 7. each straight run: its axis (the segmentation's cylinder, else a circle as wide as the
    points' silhouette fitted to them), length, grip point;
 8. valve direction refined from the pipes near it (one pipe: its direction; two or three with
@@ -384,6 +391,18 @@ def _valve_type_from_ports(tree: cKDTree, centre: np.ndarray, axis: np.ndarray,
     return "2way", 1.0
 
 
+def _on_model(xyz: np.ndarray, from_centre: np.ndarray, transform: np.ndarray, valve_type: str,
+              port_side: float, diameter: float, cfg: StereoConfig) -> np.ndarray:
+    """Indices of the points (within two diameters of the valve centre, ``from_centre`` their
+    distances) on the registered valve model ``transform`` (three registration voxels)."""
+    model = valve_model_points(valve_type, port_side) * diameter @ transform[:3, :3].T \
+        + transform[:3, 3]
+    near_centre = np.flatnonzero(from_centre < 2.0 * diameter)
+    gap, _ = cKDTree(model).query(xyz[near_centre],
+                                  distance_upper_bound=threshold_voxel(diameter, cfg) * 3.0)
+    return near_centre[np.isfinite(gap)]
+
+
 def _merge_close(xyz: np.ndarray, sets: list[np.ndarray], radius: float) -> list[np.ndarray]:
     """Point sets whose centroids are closer than ``radius`` joined (a valve's body and handle
     can come apart in the segmentation; two valves are never that close)."""
@@ -568,18 +587,62 @@ def _on_axes(point: np.ndarray, runs: list[PipeRun3D], cfg: StereoConfig,
     surface. ``point`` itself when no two runs meet near it."""
     meets = []
     for a, b in itertools.combinations(_near_runs(point, runs, cfg.union_distance_m), 2):
-        c = a.direction @ b.direction
-        if abs(c) >= cos_parallel:
+        if abs(a.direction @ b.direction) >= cos_parallel:
             continue
-        w = a.p0 - b.p0
-        d, e = a.direction @ w, b.direction @ w
-        on_a = a.p0 + (c * e - d) / (1.0 - c * c) * a.direction
-        on_b = b.p0 + (e - c * d) / (1.0 - c * c) * b.direction
+        ta, tb = _axes_meet(a, b)
+        on_a, on_b = a.p0 + ta * a.direction, b.p0 + tb * b.direction
         meet = 0.5 * (on_a + on_b)
         reach = max(a.diameter_m, b.diameter_m)
         if np.linalg.norm(on_a - on_b) < reach and np.linalg.norm(meet - point) < 2.0 * reach:
             meets.append(meet)
     return np.mean(meets, axis=0) if meets else point
+
+
+def _axes_meet(a: PipeRun3D, b: PipeRun3D) -> tuple[float, float]:
+    """Positions along ``a`` and ``b`` (from their end 0) of the closest points of their
+    (non-parallel) axis lines."""
+    c = a.direction @ b.direction
+    w = a.p0 - b.p0
+    d, e = a.direction @ w, b.direction @ w
+    return (c * e - d) / (1.0 - c * c), (e - c * d) / (1.0 - c * c)
+
+
+def _corner_elbows(runs: list[PipeRun3D], pipe_ends: list[np.ndarray],
+                   joints: list[np.ndarray], cfg: StereoConfig) -> list[np.ndarray]:
+    """Elbows between runs of two instances (the segmentation fitted each leg a cylinder of
+    its own, so no skeleton bends there): two runs of two directions whose free ends (a real
+    end or cut by the view) lie within the union distance or two diameters of where their axes
+    meet (within a diameter); not at a joint found already (``joints``). Each such end is
+    moved to the meeting point on its axis and becomes an elbow end, and leaves
+    ``pipe_ends`` (in place); returns the elbows."""
+    cos_parallel = np.cos(np.radians(cfg.union_angle_deg))
+    corners: list[np.ndarray] = []
+    for a, b in itertools.combinations(runs, 2):
+        if a.instance == b.instance or abs(a.direction @ b.direction) >= cos_parallel:
+            continue
+        ta, tb = _axes_meet(a, b)
+        on = [a.p0 + ta * a.direction, b.p0 + tb * b.direction]
+        meet = 0.5 * (on[0] + on[1])
+        if np.linalg.norm(on[0] - on[1]) > max(a.diameter_m, b.diameter_m) or any(
+                np.linalg.norm(meet - j) < cfg.union_distance_m for j in joints + corners):
+            continue
+        ends = [int(t > 0.5 * run.length_m) for t, run in ((ta, a), (tb, b))]
+        near = [np.linalg.norm((run.p1 if k else run.p0) - point)
+                <= max(cfg.union_distance_m, 2.0 * run.diameter_m)
+                for run, k, point in zip((a, b), ends, on, strict=True)]
+        if not all(near) or any(run.ends[k] not in ("end", "cut")
+                                for run, k in zip((a, b), ends, strict=True)):
+            continue
+        for run, k, point in zip((a, b), ends, on, strict=True):
+            end = run.p1 if k else run.p0
+            pipe_ends[:] = [p for p in pipe_ends if np.linalg.norm(p - end) > 1e-9]
+            if k:
+                run.p1 = point
+            else:
+                run.p0 = point
+            run.ends[k] = "elbow"
+        corners.append(meet)
+    return corners
 
 
 def _side_contacts(runs: list[PipeRun3D], cfg: StereoConfig,
@@ -633,11 +696,37 @@ def _seen(tree: cKDTree, probe: np.ndarray, cfg: StereoConfig) -> bool:
     return bool(np.min(dist) < 2.0 * cfg.grow_radius_m)
 
 
-def _classify_ends(runs, valves, elbows, tees, pipe_xyz, tree, cfg) -> list[np.ndarray]:
+def _whole_valve(valve: Valve3D, tree: cKDTree, cfg: StereoConfig) -> bool:
+    """Whether the view reaches past both ends of the valve's body (:func:`_seen`): a valve
+    cut by the view's edge is registered on what is seen of it, its points short of its body."""
+    reach = 2.0 * valve.diameter_m * valve.axis
+    return _seen(tree, valve.centre + reach, cfg) and _seen(tree, valve.centre - reach, cfg)
+
+
+def _stop_at_body(run: PipeRun3D, k: int, valve_xyz: np.ndarray) -> None:
+    """Run end ``k`` at a valve taken back (in place) to where the valve's points
+    ``valve_xyz`` begin along the run (their 5th percentile from that end) when it reaches a
+    quarter of a diameter or more past there: a pipe ends at the valve's body, and runs reach
+    into it where the segmentation labelled the body pipe."""
+    t = (valve_xyz - run.p0) @ run.direction
+    slack = 0.25 * run.diameter_m  # less far inside: the labels' ragged edge
+    if k:
+        face = np.percentile(t, 5.0)
+        if 0.0 < face < run.length_m - slack:
+            run.p1 = run.p0 + face * run.direction
+    else:
+        face = np.percentile(t, 95.0)
+        if slack < face < run.length_m:
+            run.p0 = run.p0 + face * run.direction
+
+
+def _classify_ends(runs, valves, valve_xyz, elbows, tees, pipe_xyz, tree, cfg
+                   ) -> list[np.ndarray]:
     """Label each run end (elbow, tee, valve, a real end, or cut by the view) in place, take
-    an elbow or tee end to the joint and a free end to where the pipe points ``pipe_xyz`` stop
-    along the axis; returns the real pipe ends. ``tree``: see :func:`_seen` (None only without
-    runs)."""
+    an elbow or tee end to the joint, a valve end to the body of a valve seen whole (its
+    points ``valve_xyz``, one array a valve) and a free end to where the pipe points
+    ``pipe_xyz`` stop along the axis; returns the real pipe ends. ``tree``: see
+    :func:`_seen` (None only without runs)."""
     pipe_ends: list[np.ndarray] = []
     joints = [(e, "elbow") for e in elbows] + [(t, "tee") for t in tees]
     # A fitting's sockets (pipe in seed 000's labels) reach 0.9 of the widest joined pipe's
@@ -648,8 +737,13 @@ def _classify_ends(runs, valves, elbows, tees, pipe_xyz, tree, cfg) -> list[np.n
         for k in (0, 1):
             end = run.p1 if k else run.p0
             near = max(cfg.union_distance_m, run.diameter_m)
-            if any(np.linalg.norm(end - v.centre) < near + run.diameter_m for v in valves):
+            at = [j for j, v in enumerate(valves)
+                  if np.linalg.norm(end - v.centre) < near + run.diameter_m]
+            if at:
                 run.ends[k] = "valve"
+                j = min(at, key=lambda j: np.linalg.norm(end - valves[j].centre))
+                if _whole_valve(valves[j], tree, cfg):
+                    _stop_at_body(run, k, valve_xyz[j])
                 continue
             snapped = _joint_end(run, k, joints, widest, near)
             if snapped is not None:
@@ -797,13 +891,9 @@ def extract(
         # valve is: the points on it join (its body's flanks often fall outside the steal
         # radius or sit under the pipe label); pipe points taken beyond its body along the flow
         # axis (a steal radius longer than the body, on a narrow pipe) go back to their pipes.
-        model = valve_model_points(valve_type, port_side) * diameter @ transform[:3, :3].T \
-            + transform[:3, 3]
-        near_centre = np.flatnonzero(from_centre < 2.0 * diameter)
-        gap, _ = cKDTree(model).query(xyz[near_centre], distance_upper_bound=threshold_voxel(
-            diameter, cfg) * 3.0)
         body = np.abs((xyz[stolen] - transform[:3, 3]) @ axis) <= VALVE_HALF_LENGTH * diameter
-        points = np.union1d(np.union1d(members, stolen[body]), near_centre[np.isfinite(gap)])
+        points = np.union1d(np.union1d(members, stolen[body]), _on_model(
+            xyz, from_centre, transform, valve_type, port_side, diameter, cfg))
         vid = len(pipes) + len(valves)
         instances[points] = vid
         instance_class[vid] = VALVE
@@ -811,37 +901,49 @@ def extract(
         # (the seed's centre) sits on the visible top instead.
         valves.append(Valve3D(transform[:3, 3].copy(), axis, valve_type, fitness, rmse, points,
                               vid, diameter))
-    runs, elbows, tees = [], [], []
-    for k in range(len(pipes)):
-        members = np.flatnonzero(instances == k)
-        if len(members) < cfg.min_pipe_points:
-            continue
-        r, e, t = pipe_runs(xyz, members, k, cfg, fitted[k])
-        if not r:
-            # Too short a piece for a skeleton chain (a pipe cut by matching gaps): its
-            # principal axis, for the union to join to the rest of its pipe.
-            r = [_principal_run(xyz[members], k, cfg, fitted[k])]
-        if fitted[k] is not None:
-            r = _check_runs(r, fitted[k], xyz[members], k, cfg)
-            if len(r) == 1:
-                e, t = [], []  # one straight pipe: its skeleton's bends and forks were noise
-        runs += r
-        elbows += e
-        tees += t
-    # Pieces shorter than a pipe run may be (the segmentation's bound) left after the union
-    # are skeleton loops and spurs at elbows and junctions.
-    # Lengthened runs of one sparse pipe (crumbs between its pieces) may now meet: unite again.
-    runs = unite_runs(_lengthened(unite_runs(runs, cfg), [xyz[m] for m in crumbs], cfg), cfg)
-    runs = [r for r in runs if r.length_m >= cfg.min_length_diameters * r.diameter_m]
+    def instance_runs() -> tuple[list[PipeRun3D], list[np.ndarray], list[np.ndarray]]:
+        # Runs, elbows and tees of the pipe instances as the valves have left them.
+        runs, elbows, tees = [], [], []
+        for k in range(len(pipes)):
+            members = np.flatnonzero(instances == k)
+            if len(members) < cfg.min_pipe_points:
+                continue
+            r, e, t = pipe_runs(xyz, members, k, cfg, fitted[k])
+            if not r:
+                # Too short a piece for a skeleton chain (a pipe cut by matching gaps): its
+                # principal axis, for the union to join to the rest of its pipe.
+                r = [_principal_run(xyz[members], k, cfg, fitted[k])]
+            if fitted[k] is not None:
+                r = _check_runs(r, fitted[k], xyz[members], k, cfg)
+                if len(r) == 1:
+                    e, t = [], []  # one straight pipe: its skeleton's bends and forks were noise
+            runs += r
+            elbows += e
+            tees += t
+        # Lengthened runs of one sparse pipe (crumbs between its pieces) may now meet: unite
+        # again. Pieces shorter than a pipe run may be (the segmentation's bound) left after
+        # the union are skeleton loops and spurs at elbows and junctions.
+        runs = unite_runs(_lengthened(unite_runs(runs, cfg), [xyz[m] for m in crumbs], cfg), cfg)
+        return [r for r in runs if r.length_m >= cfg.min_length_diameters * r.diameter_m], \
+            elbows, tees
+
+    runs, elbows, tees = instance_runs()
     # A valve sits on a pipe: one registered off every run's axis is clutter by a pipe (a
-    # rock); its points go back to their pipes.
+    # rock), one on a pipe the cloud shows plain there is a stretch of its top; their points
+    # go back to their pipes, which are drawn again with them. Then the valves the
+    # segmentation missed.
     if runs:
-        on_pipe = [_on_a_pipe(v, runs, cfg) for v in valves]
+        on_pipe = [_on_a_pipe(v, runs, cfg) and not _no_body(v, runs, xyz) for v in valves]
         for valve in itertools.compress(valves, [not on for on in on_pipe]):
             taken = valve.points[instances[valve.points] == valve.instance]
             instances[taken] = pipe_instances[taken]
             del instance_class[valve.instance]
         valves = list(itertools.compress(valves, on_pipe))
+        if not all(on_pipe):
+            runs, elbows, tees = instance_runs()
+        if cloud_tree is None:
+            cloud_tree = cKDTree(labelled[downsample(labelled, cfg.grow_radius_m / 2.0)])
+        valves += _bulge_valves(xyz, runs, valves, instances, instance_class, cloud_tree, cfg)
     for valve in valves:
         refine_valve(valve, runs, cloud_tree, cfg)
     # A skeleton junction on a straight pipe (a ragged outline) is no tee: only one that
@@ -854,8 +956,15 @@ def extract(
     # elbow there is that tee; an elbow no two runs of two directions reach is a bend of a
     # skeleton chain along one straight pipe (sparse points, a ragged outline).
     tees = _merge_points([_on_axes(t, runs, cfg, cos_parallel) for t in tees], cfg.grow_radius_m)
+    # Runs meeting at a valve meet there at no fitting (a valve labelled pipe makes a skeleton
+    # junction or bend).
+    def off_valves(point: np.ndarray) -> bool:
+        return all(np.linalg.norm(point - v.centre) > VALVE_HALF_LENGTH * v.diameter_m
+                   for v in valves)
+
+    tees = [t for t in tees if off_valves(t)]
     elbows = [e for e in (_on_axes(e, runs, cfg, cos_parallel) for e in elbows)
-              if _branches(e, runs, cfg, cos_parallel)
+              if _branches(e, runs, cfg, cos_parallel) and off_valves(e)
               and all(np.linalg.norm(e - t) > cfg.union_distance_m for t in tees)]
     # A valve's body is no pipe (one diameter either side of its centre); a tee's socket is,
     # up to the centre, as the fittings are in seed 000's labels.
@@ -865,10 +974,187 @@ def extract(
     # The pipe's points there: pipe labels the valves did not take (with the clusters too
     # small for instances: a far pipe's points are sparse).
     valve_taken = np.isin(instances, [v.instance for v in valves])
-    pipe_ends = _classify_ends(runs, valves, elbows, tees, xyz[(labels == PIPE) & ~valve_taken],
+    pipe_ends = _classify_ends(runs, valves, [xyz[v.points] for v in valves], elbows, tees,
+                               xyz[(labels == PIPE) & ~valve_taken],
                                cKDTree(xyz[downsample(xyz, cfg.grow_radius_m)]) if runs else None,
                                cfg)
+    elbows += _corner_elbows(runs, pipe_ends, elbows + tees + [v.centre for v in valves], cfg)
     return Extraction(runs, valves, elbows, tees, pipe_ends, instances, instance_class)
+
+
+def _run_basis(run: PipeRun3D) -> tuple[np.ndarray, np.ndarray]:
+    """Unit vectors square to a run: across it (square to the sensor's ray through its
+    middle) and up (towards the sensor)."""
+    middle = 0.5 * (run.p0 + run.p1)
+    across = _cross(run.direction, middle)
+    across /= max(np.linalg.norm(across), 1e-12)
+    up = _cross(across, run.direction)
+    return across, -up if up @ middle > 0.0 else up
+
+
+def _run_frame(run: PipeRun3D, xyz: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Points in a run's frame: (along the axis from end 0, across, up: :func:`_run_basis`)."""
+    across, up = _run_basis(run)
+    rel = xyz - run.p0
+    return rel @ run.direction, rel @ across, rel @ up
+
+
+def raised_profile(run: PipeRun3D, t: np.ndarray, lat: np.ndarray, h: np.ndarray,
+                   bins_per_diameter: int = 12) -> tuple[float, float, float] | None:
+    """The pipe under ``run`` measured on the cloud itself, whatever its labels, from points
+    in the run's frame (:func:`_run_frame`): (width, offset of its middle across the axis,
+    height of its axis), from the median height of the points over the run in strips across
+    it (1.5 of the run's diameter either side): the pipe is the strips raised above half-way
+    from the seabed to the pipe's top (a circle on the seabed is its full diameter wide at its
+    axis' height). None without a raised strip."""
+    d = run.diameter_m
+    on = (t > 0.0) & (t < run.length_m) & (np.abs(lat) < 1.5 * d)
+    width = d / bins_per_diameter
+    strip = np.floor((lat[on] + 1.5 * d) / width).astype(int)
+    strips = 3 * bins_per_diameter
+    valid = (strip >= 0) & (strip < strips)
+    strip, heights = strip[valid], h[on][valid]
+    counts = np.bincount(strip, minlength=strips)
+    order = np.lexsort((heights, strip))
+    starts = np.r_[0, np.cumsum(counts)[:-1]]
+    seen = counts >= 5
+    if not seen.any():
+        return None
+    median = np.full(strips, np.nan)
+    median[seen] = heights[order][starts[seen] + counts[seen] // 2]
+    top, floor = np.nanmax(median), np.nanpercentile(median, 10)
+    if top <= floor:
+        return None
+    labels, _ = ndimage.label(np.nan_to_num(median, nan=floor) > 0.5 * (top + floor))
+    pipe = labels == labels[int(np.nanargmax(median))]
+    if pipe.sum() < 3:
+        return None
+    middle = (np.flatnonzero(pipe).mean() + 0.5) * width - 1.5 * d
+    # The two edge strips straddle the silhouette (each about half pipe): one strip less.
+    across = (pipe.sum() - 1.0) * width
+    return across, middle, top - 0.5 * across
+
+
+def _body_bands(run: PipeRun3D, xyz: np.ndarray):
+    """The cloud around ``run`` in the frame of the pipe as the cloud shows it
+    (:func:`raised_profile`): (diameter, axis offset across and up, positions along, and the
+    masks of the points on the pipe's top (within 0.4 of a diameter of the axis) and on a
+    valve body's flanks left and right of it: 0.58-0.8 of a diameter out, above the axis (a
+    body is 1.5 diameters wide; a pipe's flanks stop at half a diameter and the seabed beside
+    it lies below the axis)); None where no pipe stands out."""
+    across, up = _run_basis(run)
+    rel = xyz - run.p0
+    t, lat = rel @ run.direction, rel @ across
+    # Nothing farther counts (the profile's widest reading is three diameters; its flank bands
+    # reach 0.8 of that past an offset of up to 1.5 diameters): the rest is seabed.
+    d = run.diameter_m
+    near = (np.abs(lat) < 4.0 * d) & (t > -1.5 * d) & (t < run.length_m + 1.5 * d)
+    t, lat, h = t[near], lat[near], rel[near] @ up
+    profile = raised_profile(run, t, lat, h)
+    if profile is None:
+        return None
+    d, middle, axis_height = profile
+    lat, h = lat - middle, h - axis_height
+    flank = (np.abs(lat) > 0.58 * d) & (np.abs(lat) < 0.8 * d) & (h > 0.15 * d)
+    return d, (middle, axis_height), t, (np.abs(lat) < 0.4 * d, flank & (lat < 0),
+                                         flank & (lat > 0))
+
+
+def body_bulges(run: PipeRun3D, xyz: np.ndarray, min_ratio: float = 0.08,
+                min_core: int = 15) -> list[tuple[float, np.ndarray, float]]:
+    """(position along ``run`` from end 0, point on the axis, pipe diameter) where a valve
+    body may sit: a stretch two diameters long (a body's length) with points (any label) on
+    the body's flanks (:func:`_body_bands`) on both sides of the axis, at least ``min_ratio``
+    of the points on the pipe's top there and four times the run's typical ratio (a pipe
+    whose diameter is read too small shows its own flanks all along it). The diameter and
+    axis are the pipe's as the cloud shows it: a segmentation's shell wider than the pipe
+    hides the body."""
+    bands = _body_bands(run, xyz)
+    if bands is None:
+        return []
+    d, (middle, axis_height), t, masks = bands
+    step = 0.5 * d
+    edges = np.arange(-step, run.length_m + 2 * step, step)
+    bins = len(edges) - 1
+    inside = (t > -step) & (t < run.length_m + step)
+    k = np.clip(np.searchsorted(edges, t[inside]) - 1, 0, bins - 1)
+    window = np.ones(4)  # two diameters
+    core, left, right = (np.convolve(np.bincount(k[m[inside]], minlength=bins), window, "same")
+                         for m in masks)
+    score = np.minimum(left, right) / np.maximum(core, 1.0)
+    seen = core >= min_core
+    typical = np.median(score[seen]) if seen.any() else 0.0
+    labels, count = ndimage.label((score >= max(min_ratio, 4.0 * typical)) & seen)
+    found = []
+    across, up = _run_basis(run)
+    for j in range(1, count + 1):
+        members = np.flatnonzero(labels == j)
+        along = float(edges[members[np.argmax(score[members])]] + step)
+        point = run.p0 + along * run.direction + middle * across + axis_height * up
+        found.append((along, point, d))
+    return found
+
+
+def _no_body(valve: Valve3D, runs: list[PipeRun3D], xyz: np.ndarray, min_core: int = 50
+             ) -> bool:
+    """Whether the cloud shows a plain pipe where a valve was registered: a run goes through
+    it (two diameters past it either way) and one of a valve body's two flanks
+    (:func:`_body_bands`) holds not one point within a body's length of it, over ``min_core``
+    points on the pipe's top there (the segmentation called a stretch of pipe top valve, and the
+    models, whose body top is a pipe's, registered on it)."""
+    for run in runs:
+        t = (valve.centre - run.p0) @ run.direction
+        if (np.linalg.norm(run.p0 + t * run.direction - valve.centre) > run.diameter_m
+                or not 2.0 * run.diameter_m < t < run.length_m - 2.0 * run.diameter_m):
+            continue
+        bands = _body_bands(run, xyz)
+        if bands is None:
+            continue
+        d, _, along, (top, left, right) = bands
+        at = np.abs(along - t) < VALVE_HALF_LENGTH * d
+        if np.sum(top & at) >= min_core and not ((left & at).any() and (right & at).any()):
+            return True
+    return False
+
+
+def _bulge_valves(xyz: np.ndarray, runs: list[PipeRun3D], valves: list[Valve3D],
+                  instances: np.ndarray, instance_class: dict[int, int], tree: cKDTree,
+                  cfg: StereoConfig) -> list[Valve3D]:
+    """Valves the segmentation missed (labelled pipe or background; the run goes through
+    them): at each body bulge of a run (:func:`body_bulges`) away from its ends and from other
+    runs' ends (end caps and fittings' sockets are wider than the pipe too) and from the valves
+    found, the valve models registered to the points there as to a labelled valve (the bulge's
+    points for the labelled ones, the same fitness bar, its centre within a diameter of the
+    bulge's). Each one's points (on its registered model) become its instance (in place)."""
+    new: list[Valve3D] = []
+    for run in runs:
+        for along, centre, d in body_bulges(run, xyz):
+            if not 2.0 * d < along < run.length_m - 2.0 * d or any(
+                    min(np.linalg.norm(centre - o.p0), np.linalg.norm(centre - o.p1)) < 2.0 * d
+                    for o in runs if o is not run) or any(
+                    np.linalg.norm(centre - v.centre) < 2.0 * d for v in valves + new):
+                continue
+            from_centre = np.linalg.norm(xyz - centre, axis=1)
+            near = np.flatnonzero(from_centre < max(cfg.steal_radius_m, d))
+            t, lat, h = _run_frame(run, xyz[near])
+            body = near[(np.abs(t - along) < VALVE_HALF_LENGTH * d) & (np.abs(lat) < 0.8 * d)
+                        & (h > -0.1 * d)]
+            if len(body) < cfg.min_valve_points:
+                continue
+            _, transform, fitness, rmse = register_valve(
+                xyz[near], -centre / np.linalg.norm(centre), d, cfg, xyz[body])
+            if fitness < cfg.valve_min_fitness or np.linalg.norm(transform[:3, 3] - centre) > d:
+                continue
+            axis = transform[:3, 0] / np.linalg.norm(transform[:3, 0])
+            valve_type, port_side = _valve_type_from_ports(tree, transform[:3, 3], axis, d)
+            points = np.union1d(body, _on_model(xyz, from_centre, transform, valve_type,
+                                                port_side, d, cfg))
+            vid = max(instance_class) + 1
+            instances[points] = vid
+            instance_class[vid] = VALVE
+            new.append(Valve3D(transform[:3, 3].copy(), axis, valve_type, fitness, rmse, points,
+                               vid, d))
+    return new
 
 
 def _check_runs(runs: list[PipeRun3D], cyl: Cylinder, points: np.ndarray, instance: int,

@@ -305,3 +305,58 @@ def test_iea_lengthens_a_run_over_crumbs_in_line():
     assert len(extraction.runs) == 1
     assert extraction.runs[0].length_m == pytest.approx(1.07, abs=0.03)
     assert len(np.unique(extraction.instances[extraction.instances >= 0])) == 1
+
+
+@pytest.mark.parametrize("valve", ["2way", None])
+def test_iea_finds_a_valve_the_labels_missed(valve):
+    """A valve labelled as pipe and background (its body's flanks): the run through it bulges
+    to the body's width there, so the IEA registers a valve on it and cuts the run; a plain
+    pipe labelled the same way stays one run with no valve."""
+    radius = 0.06
+    cloud, (axis_point, direction) = _downward_scene(np.random.default_rng(3), valve=valve,
+                                                     rocks=0, radius=radius)
+    rel = cloud.xyz - axis_point
+    off_axis = np.linalg.norm(rel - np.outer(rel @ direction, direction), axis=1)
+    labels = np.where(off_axis < 1.2 * radius, PIPE, 0).astype(np.uint8)
+    extraction = extract(cloud.xyz, labels, CFG)
+    if valve is None:
+        assert not extraction.valves
+        assert len(extraction.runs) == 1
+        return
+    assert len(extraction.valves) == 1
+    assert extraction.valves[0].valve_type == "2way"
+    assert np.linalg.norm(extraction.valves[0].centre - axis_point) < 2 * radius
+    assert sorted(r.ends.count("valve") for r in extraction.runs) == [1, 1]
+
+
+def test_iea_drops_a_valve_label_on_a_plain_pipe():
+    """A stretch of a pipe's top labelled valve registers as one (the models' body top is a
+    pipe's) but the cloud shows no body beside it: no valve, one run through."""
+    radius = 0.03
+    cloud, (axis_point, direction) = _downward_scene(np.random.default_rng(5), rocks=0,
+                                                     radius=radius)
+    rel = cloud.xyz - axis_point
+    along = rel @ direction
+    off_axis = np.linalg.norm(rel - np.outer(along, direction), axis=1)
+    labels = np.where(off_axis < 1.2 * radius, PIPE, 0).astype(np.uint8)
+    labels[(labels == PIPE) & (np.abs(along - 0.2) < radius)] = VALVE
+    extraction = extract(cloud.xyz, labels, CFG)
+    assert not extraction.valves
+    assert len(extraction.runs) == 1
+    assert not (extraction.point_labels() == VALVE).any()
+
+
+def test_iea_elbow_between_two_instances():
+    """Two legs of a 45-degree elbow that the labels leave apart (two instances, no skeleton
+    bend): one elbow where their axes meet, each run ending there."""
+    rng = np.random.default_rng(2)
+    leg = np.array([np.cos(np.radians(45.0)), np.sin(np.radians(45.0))])
+    xyz = np.concatenate([_pipe_surface(rng, [0.0, 0.0], np.array([1.0, 0.0]), 0.6),
+                          _pipe_surface(rng, [0.66, 0.0], leg, 0.6)])
+    extraction = extract(xyz, np.full(len(xyz), PIPE, np.uint8), CFG)
+    assert len(extraction.elbows) == 1
+    assert np.linalg.norm(extraction.elbows[0] - [0.66, 0.0, 1.5]) < 0.02
+    assert sorted(r.ends.count("elbow") for r in extraction.runs) == [1, 1]
+    assert not extraction.pipe_ends
+    for run in extraction.runs:
+        assert min(np.linalg.norm(end - extraction.elbows[0]) for end in (run.p0, run.p1)) < 0.02
