@@ -107,7 +107,7 @@ def injected_wrong_association(config: InfraslamConfig, seed: int, work: Path) -
     records = [
         r
         for r in state.backend.graph.records
-        if r.tag is not None and r.tag[1].observation is injected
+        if r.tag is not None and any(i.observation is injected for i in r.tag[1])
     ]
     return {
         "injected": injected is not None,

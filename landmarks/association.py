@@ -214,13 +214,14 @@ def _line_gauss_newton(
         s = offsets @ direction
         W = _inverse_2x2(basis.T @ covariances @ basis)
         Wr = (W @ residual[:, :, None])[:, :, 0]
-        normal = np.block(
-            [
-                [W.sum(axis=0), (s[:, None, None] * W).sum(axis=0)],
-                [(s[:, None, None] * W).sum(axis=0), (s[:, None, None] ** 2 * W).sum(axis=0)],
-            ]
-        )
-        gradient = -np.concatenate([Wr.sum(axis=0), (s[:, None] * Wr).sum(axis=0)])
+        # Moments sum_i s_i^k W_i (k = 0, 1, 2) and sum_i s_i^k W_i r_i (k = 0, 1) in two
+        # products (np.block and per-moment sums cost more than the arithmetic here).
+        powers = np.stack([np.ones_like(s), s, s * s])
+        moments = np.tensordot(powers, W, axes=1)
+        normal = np.empty((4, 4))
+        normal[:2, :2], normal[2:, 2:] = moments[0], moments[2]
+        normal[:2, 2:] = normal[2:, :2] = moments[1]
+        gradient = -(powers[:2] @ Wr).reshape(4)
         # Regularised: samples with no spread along the axis (a zero-length view) leave the
         # tilt free, and the direction then comes out unknown rather than singular.
         normal += 1e-9 * np.eye(4)

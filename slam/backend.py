@@ -12,7 +12,8 @@ at any time; ``finish()`` runs the batch refinement. Per keyframe it:
 3. associates each observation in the world frame (``landmarks.association``): a candidate
    until confirmed, a graph factor once confirmed, a pending loop closure (PCM) when it
    re-observes a landmark unseen for long;
-4. updates iSAM2, then removes the factors of associations whose residual is too large.
+4. updates iSAM2 (a run's pipe observations from one keyframe enter as one factor), then
+   removes the observations whose residual shows a wrong association.
 """
 
 from __future__ import annotations
@@ -56,7 +57,7 @@ from landmarks.map import build_map, point_id
 from landmarks.types import LandmarkMap
 from slam import factors
 from slam.backend_config import BackendConfig
-from slam.graph import FactorRecord, L, N, R, SlamGraph, X, symbol_chr
+from slam.graph import FactorRecord, L, N, PartsChi2, R, SlamGraph, X, symbol_chr
 from slam.keyframes import Keyframe, KeyframeEdge, Keyframer, compose_covariance
 
 _NODE_KIND = {
@@ -151,7 +152,10 @@ class Backend:
         # track id -> (frame, pose covariance gained since the track was last seen); an entry
         # lives until the track is seen again, which changes what it is relative to.
         self._relative_cache: dict[int, tuple[int, np.ndarray]] = {}
-        self._run_samples: dict[int, list[tuple[int, np.ndarray, FactorRecord]]] = {}
+        self._run_factors: dict[int, list[FactorRecord]] = {}  # run id -> its pipe factors
+        # (run id, keyframe, to be checked) -> the run and its observations from that keyframe,
+        # waiting for the next update to enter the graph as one factor
+        self._pipe_queue: dict[tuple[int, int, bool], tuple[RunTrack, list[_Item]]] = {}
         self._loops: list[_LoopCandidate] = []
         self._touched: set[int] = set()
         self._final: gtsam.Values | None = None
@@ -232,7 +236,7 @@ class Backend:
 
     def _finish_keyframe(self, index: int) -> None:
         self._review_loops(index)
-        self.graph.update()
+        self._update()
         self.stats["keyframes"] += 1
         for record in self.graph.due_checks(
             self.config.association.residual_check_delay,
@@ -241,6 +245,28 @@ class Backend:
             self._undo(record)
         self._refresh_tracks(full=self.graph.updates % self.config.solver.marginals_every == 0)
         self.associator.prune(index)
+
+    def _update(self) -> None:
+        """One iSAM2 update, the queued pipe observations first handed to the graph."""
+        for (_, frame, check), (run, items) in self._pipe_queue.items():
+            assert run.key is not None
+            world_R_line = self.graph.value(run.key).rotation().matrix()
+            world_R_kf = self.graph.value(X(frame)).rotation().matrix()
+            observations = [
+                (
+                    item.p_kf,
+                    factors.whitening(
+                        factors.line_frame_covariances(world_R_kf, world_R_line, item.cov_kf)
+                    ),
+                )
+                for item in items
+            ]
+            factor = factors.pipe_factor(X(frame), run.key, observations, self.config.factors)
+            parts = _pipe_parts(observations, X(frame), run.key)
+            record = self.graph.add(factor, tag=(run, items), check=check, parts=parts)
+            self._run_factors.setdefault(run.id, []).append(record)
+        self._pipe_queue = {}
+        self.graph.update()
 
     def _add_absolute_factors(self, keyframe: Keyframe) -> None:
         cfg = self.config.factors
@@ -530,9 +556,18 @@ class Backend:
             self._add_factor(track, item)
 
     def _add_factor(self, track: Track, item: _Item) -> None:
+        """A confirmed landmark's observation into the graph (a pipe's at the next update)."""
         cfg = self.config.factors
         pose_key = X(item.frame)
         assert track.key is not None
+        track.observations += 1
+        self.stats["factors_landmark"] += 1
+        if isinstance(track, RunTrack):
+            observation = item.observation
+            assert isinstance(observation, PipeObservation)
+            track.diameters_m.append(observation.diameter_m)
+            self._queue_pipe(track, item, check=True)
+            return
         if isinstance(track, PointTrack):
             factor = factors.point_factor(pose_key, track.key, item.p_kf, item.cov_kf, cfg)
             observation = item.observation
@@ -540,24 +575,14 @@ class Backend:
             track.add_attributes(observation.attributes, item.world_R_sensor)
             if track.kind == PointKind.HOLE and track.panel is None:
                 self._tie_hole(track)
-        elif isinstance(track, RunTrack):
-            world_R_line = self.graph.value(track.key).rotation().matrix()
-            world_R_kf = self.graph.value(pose_key).rotation().matrix()
-            cross = factors.line_frame_covariances(world_R_kf, world_R_line, item.cov_kf)
-            factor = factors.pipe_factor(
-                pose_key, track.key, item.p_kf, factors.whitening(cross), cfg
-            )
-            observation = item.observation
-            assert isinstance(observation, PipeObservation)
-            track.diameters_m.append(observation.diameter_m)
         else:
             assert item.plane_kf is not None and item.plane_cov is not None
             factor = factors.plane_factor(pose_key, track.key, item.plane_kf, item.plane_cov)
-        record = self.graph.add(factor, tag=(track, item), check=True)
-        if isinstance(track, RunTrack):
-            self._run_samples.setdefault(track.id, []).append((item.frame, item.p_kf, record))
-        track.observations += 1
-        self.stats["factors_landmark"] += 1
+        self.graph.add(factor, tag=(track, [item]), check=True)
+
+    def _queue_pipe(self, run: RunTrack, item: _Item, check: bool) -> None:
+        """Hold a pipe observation for its run's factor from its keyframe (see ``_update``)."""
+        self._pipe_queue.setdefault((run.id, item.frame, check), (run, []))[1].append(item)
 
     def _tie_ends(
         self, run: RunTrack, item: _Item, samples_world: np.ndarray, covs_world: tuple
@@ -640,10 +665,13 @@ class Backend:
 
     def _absorb(self, keep: RunTrack, gone: RunTrack) -> None:
         """Move every factor of ``gone`` onto ``keep`` and retire ``gone``."""
-        for _, _, record in self._run_samples.pop(gone.id, []):
+        for record in self._run_factors.pop(gone.id, []):
             self.graph.remove(record)
-            _, item = record.tag
-            self._add_factor(keep, item)
+            for item in record.tag[1]:
+                self._add_factor(keep, item)
+        for key in [key for key in self._pipe_queue if key[0] == gone.id]:
+            for item in self._pipe_queue.pop(key)[1]:
+                self._add_factor(keep, item)
         for record in gone.ties:
             self.graph.remove(record)
         low, high = extent_on(keep, gone)
@@ -679,24 +707,28 @@ class Backend:
                 return
 
     def _undo(self, record: FactorRecord) -> None:
-        """Remove a factor whose residual shows a wrong association."""
-        track, item = record.tag
+        """Remove the observations whose residual shows a wrong association (the others of a
+        pipe factor go back into the graph in a factor of their own)."""
+        track, items = record.tag
         self.graph.remove(record)
-        track.observations -= 1
-        self.stats["undone"] += 1
+        wrong = [items[i] for i in record.failed]
+        track.observations -= len(wrong)
+        self.stats["undone"] += len(wrong)
         if isinstance(track, RunTrack):
-            self._run_samples[track.id] = [
-                s for s in self._run_samples[track.id] if s[2] is not record
-            ]
+            self._run_factors[track.id].remove(record)
+            for i, item in enumerate(items):
+                if i not in record.failed:
+                    self._queue_pipe(track, item, check=False)
         if track.observations == 0:
             # Every measurement of it was wrong: keep the graph solvable, drop it from the map.
             track.retired = True
-            self.graph.add(self._weak_anchor(track, item))
+            self.graph.add(self._weak_anchor(track, items[0]))
         if isinstance(track, PointTrack):
             # The observation was of something else: it may start its own landmark.
-            p_world, cov_world = self._world(item, item.p_kf, item.cov_kf)
-            reborn = self._new_point(item, p_world, cov_world)
-            reborn.pending.append(item)
+            for item in wrong:
+                p_world, cov_world = self._world(item, item.p_kf, item.cov_kf)
+                reborn = self._new_point(item, p_world, cov_world)
+                reborn.pending.append(item)
 
     def _weak_anchor(self, track: Track, item: _Item) -> gtsam.NonlinearFactor:
         """A factor holding a retired landmark where it is, with no information to speak of."""
@@ -806,13 +838,13 @@ class Backend:
         if self.keyframer is not None:
             self._process_observations(None)
             self._review_loops(self.keyframer.last.index)
-            self.graph.update()
+            self._update()
             # The factors added last get their residual check too, after a few relinearisations.
             for _ in range(self.config.association.residual_check_delay):
                 self.graph.relinearise()
             for record in self.graph.due_checks(0, self.config.association.residual_probability):
                 self._undo(record)
-            self.graph.update()
+            self._update()
             self.stats["unattached"] = len(self._observations)
             if self.config.solver.batch_refinement:
                 self._final, *costs = self.graph.batch_refine(
@@ -859,14 +891,26 @@ class _Estimate:
 
     def run(self, track: RunTrack) -> tuple[np.ndarray, np.ndarray]:
         samples = []
-        for frame, p_kf, _ in self.backend._run_samples.get(track.id, []):
-            world_T_kf = self.backend._value(X(frame)).matrix()
-            samples.append(p_kf @ world_T_kf[:3, :3].T + world_T_kf[:3, 3])
+        for record in self.backend._run_factors.get(track.id, []):
+            for item in record.tag[1]:
+                world_T_kf = self.backend._value(X(item.frame)).matrix()
+                samples.append(item.p_kf @ world_T_kf[:3, :3].T + world_T_kf[:3, 3])
         return self.backend._value(track.key).matrix(), np.vstack(samples)
 
     def plane(self, track: PlaneTrack) -> tuple[np.ndarray, float, np.ndarray | None]:
         normal, distance = factors.plane_parts(self.backend._value(track.key))
         return normal, distance, self._marginal(track.key)
+
+
+def _pipe_parts(
+    observations: list[tuple[np.ndarray, np.ndarray]], pose_key: int, run_key: int
+) -> PartsChi2:
+    """The per-observation check of a :func:`slam.factors.pipe_factor`."""
+
+    def parts(values: gtsam.Values) -> list[tuple[float, int]]:
+        return factors.pipe_chi2(observations, values.atPose3(pose_key), values.atPose3(run_key))
+
+    return parts
 
 
 def _subtype(observation: PointObservation) -> str | None:

@@ -56,15 +56,20 @@ def gaussian(covariance: np.ndarray) -> gtsam.noiseModel.Gaussian:
     return gtsam.noiseModel.Gaussian.Covariance(np.asarray(covariance, dtype=float))
 
 
-def robust(noise: gtsam.noiseModel.Base, config: FactorsConfig) -> gtsam.noiseModel.Base:
-    """Wrap ``noise`` in the configured robust kernel (or return it unchanged for ``none``)."""
+def _kernel(config: FactorsConfig) -> gtsam.noiseModel.mEstimator.Base | None:
+    """The configured robust kernel (None for ``none``)."""
     if config.robust_kernel == "none":
-        return noise
-    kernel = {
+        return None
+    return {
         "huber": gtsam.noiseModel.mEstimator.Huber,
         "cauchy": gtsam.noiseModel.mEstimator.Cauchy,
     }[config.robust_kernel].Create(config.robust_k)
-    return gtsam.noiseModel.Robust.Create(kernel, noise)
+
+
+def robust(noise: gtsam.noiseModel.Base, config: FactorsConfig) -> gtsam.noiseModel.Base:
+    """Wrap ``noise`` in the configured robust kernel (or return it unchanged for ``none``)."""
+    kernel = _kernel(config)
+    return noise if kernel is None else gtsam.noiseModel.Robust.Create(kernel, noise)
 
 
 def whitened_chi2(factor: gtsam.NonlinearFactor, values: gtsam.Values) -> float:
@@ -204,14 +209,29 @@ def pipe_error(
 def pipe_factor(
     pose_key: int,
     run_key: int,
-    samples_body: np.ndarray,
-    weights: np.ndarray,
+    observations: list[tuple[np.ndarray, np.ndarray]],
     config: FactorsConfig,
 ) -> gtsam.CustomFactor:
-    """One factor for one pipe observation: 2 point-to-line residuals per axis sample."""
-    samples_body = np.asarray(samples_body, dtype=float)
-    weights = np.asarray(weights, dtype=float)
+    """One factor for the pipe observations of one run from one keyframe: 2 point-to-line
+    residuals per axis sample, each observation (samples_body (N, 3), whitening weights
+    (N, 2, 2)) under its own robust weight.
+
+    It is exactly the sum of one robust factor per observation, in fewer factors: iSAM2 scans
+    every factor of each variable it re-eliminates, and a run is re-eliminated most updates,
+    so its factor count sets the cost of an update. GTSAM's robust noise model weighs a factor
+    as a whole, so the kernel is applied here per observation i, as GTSAM would on a factor of
+    its own: linearised, its block is scaled by ``sqrt(w(|e_i|))`` (``Robust.WhitenSystem``);
+    evaluated without Jacobians, by ``sqrt(2 rho(|e_i|)) / |e_i|``, so that the factor's error
+    (half its squared norm) is ``sum_i rho(|e_i|)``. (With a kernel the Jacobians are thus
+    GTSAM's reweighted ones, not derivatives of that scaled residual: check them numerically
+    with ``robust_kernel="none"``.)
+    """
+    samples_body = np.concatenate([np.asarray(s, dtype=float) for s, _ in observations])
+    weights = np.concatenate([np.asarray(w, dtype=float) for _, w in observations])
     levers = pipe_levers(samples_body)
+    kernel = _kernel(config)
+    starts = _starts(observations)
+    sizes = np.array([2 * len(s) for s, _ in observations])
 
     def error(factor: gtsam.CustomFactor, values: gtsam.Values, H: list | None) -> np.ndarray:
         residual, J_x, J_l = pipe_error(
@@ -222,12 +242,46 @@ def pipe_factor(
             want_jacobians=H is not None,
             levers=levers,
         )
+        if kernel is not None:
+            norms = np.sqrt(np.add.reduceat(residual * residual, starts))
+            if H is None:
+                scales = [_loss_scale(kernel, norm) for norm in norms.tolist()]
+            else:
+                scales = [np.sqrt(kernel.weight(norm)) for norm in norms.tolist()]
+            scale = np.repeat(scales, sizes)
+            residual = residual * scale
+            if H is not None:
+                J_x, J_l = J_x * scale[:, None], J_l * scale[:, None]
         if H is not None:
             H[0], H[1] = J_x, J_l
         return residual
 
-    noise = robust(gtsam.noiseModel.Unit.Create(2 * samples_body.shape[0]), config)
+    noise = gtsam.noiseModel.Unit.Create(2 * samples_body.shape[0])
     return gtsam.CustomFactor(noise, [pose_key, run_key], error)
+
+
+def _starts(observations: list[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
+    """Where each observation's residuals start in its pipe factor's (2 a sample)."""
+    return np.cumsum([0] + [2 * len(s) for s, _ in observations[:-1]])
+
+
+def _loss_scale(kernel: gtsam.noiseModel.mEstimator.Base, norm: float) -> float:
+    """Scale of a whitened residual of norm ``norm`` that makes half its square the kernel's
+    loss (1 at zero, where every kernel is quadratic)."""
+    return float(np.sqrt(2.0 * kernel.loss(norm)) / norm) if norm > 0.0 else 1.0
+
+
+def pipe_chi2(
+    observations: list[tuple[np.ndarray, np.ndarray]],
+    world_T_body: gtsam.Pose3,
+    world_T_line: gtsam.Pose3,
+) -> list[tuple[float, int]]:
+    """(whitened chi-square, degrees of freedom) of each observation of a :func:`pipe_factor`."""
+    samples_body = np.concatenate([s for s, _ in observations])
+    weights = np.concatenate([w for _, w in observations])
+    residual, _, _ = pipe_error(samples_body, weights, world_T_body, world_T_line)
+    chi2 = np.add.reduceat(residual * residual, _starts(observations))
+    return [(c, 2 * len(s)) for c, (s, _) in zip(chi2.tolist(), observations, strict=True)]
 
 
 def run_gauge_prior(

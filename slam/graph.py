@@ -9,7 +9,8 @@ from __future__ import annotations
 
 import time
 from collections import deque
-from dataclasses import dataclass
+from collections.abc import Callable
+from dataclasses import dataclass, field
 from typing import Any
 
 import gtsam
@@ -52,16 +53,23 @@ def symbol_chr(key: int) -> str:
     return chr(key >> 56)
 
 
+# (whitened chi-square, degrees of freedom) of each measurement a factor holds, at some values.
+PartsChi2 = Callable[[gtsam.Values], list[tuple[float, int]]]
+
+
 @dataclass
 class FactorRecord:
     """One factor handed to iSAM2, with what it came from."""
 
     factor: gtsam.NonlinearFactor
-    tag: Any  # who owns it (e.g. the landmark and observation), for undoing an association
+    tag: Any  # who owns it (e.g. the landmark and observations), for undoing an association
     added_update: int
     checked: bool  # False while its residual is still to be checked
     isam_index: int = -1
     removed: bool = False
+    # For a factor holding several measurements (checked one by one): their chi-squares.
+    parts: PartsChi2 | None = None
+    failed: list[int] = field(default_factory=list)  # measurements whose check failed
 
 
 class SlamGraph:
@@ -110,10 +118,15 @@ class SlamGraph:
         self._new_values.insert(key, value)
 
     def add(
-        self, factor: gtsam.NonlinearFactor, tag: Any = None, check: bool = False
+        self,
+        factor: gtsam.NonlinearFactor,
+        tag: Any = None,
+        check: bool = False,
+        parts: PartsChi2 | None = None,
     ) -> FactorRecord:
-        """Queue a factor; ``check`` asks for its residual to be checked some updates later."""
-        record = FactorRecord(factor, tag, self.updates, checked=not check)
+        """Queue a factor; ``check`` asks for its residual to be checked some updates later,
+        measurement by measurement with ``parts`` (else as a whole)."""
+        record = FactorRecord(factor, tag, self.updates, checked=not check, parts=parts)
         self._new_records.append(record)
         return record
 
@@ -213,7 +226,8 @@ class SlamGraph:
     # ------------------------------------------------------------ checks and refinement
 
     def due_checks(self, delay: int, probability: float) -> list[FactorRecord]:
-        """Factors due for their check (``delay`` updates in) whose residual is too large."""
+        """Factors due for their check (``delay`` updates in) with a residual too large; for a
+        factor of several measurements, ``failed`` says which."""
         failed = []
         while self._unchecked and self.updates - self._unchecked[0].added_update >= delay:
             record = self._unchecked.popleft()
@@ -221,8 +235,14 @@ class SlamGraph:
             if record.removed:
                 continue
             values = self.values_of(list(record.factor.keys()))
-            threshold = chi2_gate(probability, record.factor.dim())
-            if whitened_chi2(record.factor, values) > threshold:
+            if record.parts is None:
+                parts = [(whitened_chi2(record.factor, values), record.factor.dim())]
+            else:
+                parts = record.parts(values)
+            record.failed = [
+                i for i, (chi2, dof) in enumerate(parts) if chi2 > chi2_gate(probability, dof)
+            ]
+            if record.failed:
                 failed.append(record)
         return failed
 

@@ -58,12 +58,85 @@ def test_pipe_factor_jacobians_match_numerical() -> None:
         cross = factors.line_frame_covariances(
             world_T_body.rotation().matrix(), world_T_line.rotation().matrix(), covs
         )
-        factor = factors.pipe_factor(X(0), R(0), samples, factors.whitening(cross), config)
+        factor = factors.pipe_factor(X(0), R(0), [(samples, factors.whitening(cross))], config)
         values = gtsam.Values()
         values.insert(X(0), world_T_body)
         values.insert(R(0), world_T_line)
         assert factor.dim() == 12
         _check_jacobians(factor, values, [6, 6])
+
+
+def _pipe_observation(
+    rng: np.random.Generator,
+    world_T_body: gtsam.Pose3,
+    world_T_line: gtsam.Pose3,
+    count: int,
+    offset_m: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """``count`` body-frame samples ``offset_m`` off a run's axis, with their whitening."""
+    p_line = np.column_stack(
+        [np.full(count, offset_m), rng.normal(0.0, 0.01, count), np.linspace(-1.0, 1.0, count)]
+    )
+    p_world = p_line @ world_T_line.rotation().matrix().T + world_T_line.translation()
+    world_T_body_m = world_T_body.matrix()
+    samples = (p_world - world_T_body_m[:3, 3]) @ world_T_body_m[:3, :3]
+    covs = np.array([np.diag(rng.uniform(1e-4, 4e-4, 3)) for _ in range(count)])
+    cross = factors.line_frame_covariances(
+        world_T_body.rotation().matrix(), world_T_line.rotation().matrix(), covs
+    )
+    return samples, factors.whitening(cross)
+
+
+def _robust_pipe_factor(
+    samples: np.ndarray, weights: np.ndarray, config: FactorsConfig
+) -> gtsam.CustomFactor:
+    """One observation's factor under GTSAM's own robust noise model (the reference)."""
+
+    def error(_factor: gtsam.CustomFactor, values: gtsam.Values, H: list | None) -> np.ndarray:
+        residual, J_x, J_l = factors.pipe_error(
+            samples, weights, values.atPose3(X(0)), values.atPose3(R(0)), H is not None
+        )
+        if H is not None:
+            H[0], H[1] = J_x, J_l
+        return residual
+
+    noise = factors.robust(gtsam.noiseModel.Unit.Create(2 * len(samples)), config)
+    return gtsam.CustomFactor(noise, [X(0), R(0)], error)
+
+
+def _information(linear: gtsam.GaussianFactor) -> tuple[np.ndarray, np.ndarray]:
+    A, b = linear.jacobian()
+    return A.T @ A, A.T @ b
+
+
+@pytest.mark.parametrize("kernel", ["huber", "cauchy", "none"])
+def test_pipe_factor_of_several_observations_is_one_robust_factor_each(kernel: str) -> None:
+    """Observations grouped in one factor keep their own robust weights: its error and its
+    linearisation are those of one GTSAM robust factor per observation."""
+    rng = np.random.default_rng(13)
+    config = FactorsConfig(robust_kernel=kernel)
+    world_T_body, world_T_line = _random_pose(rng), _random_pose(rng)
+    values = gtsam.Values()
+    values.insert(X(0), world_T_body)
+    values.insert(R(0), world_T_line)
+    # Inside the kernel's quadratic zone, just past it, and far out (a wrong association).
+    observations = [
+        _pipe_observation(rng, world_T_body, world_T_line, count, offset)
+        for count, offset in ((5, 0.002), (8, 0.03), (3, 0.5))
+    ]
+    grouped = factors.pipe_factor(X(0), R(0), observations, config)
+    separate = [_robust_pipe_factor(s, w, config) for s, w in observations]
+    assert grouped.error(values) == pytest.approx(sum(f.error(values) for f in separate), 1e-12)
+    information, gradient = _information(grouped.linearize(values))
+    parts = [_information(f.linearize(values)) for f in separate]
+    np.testing.assert_allclose(information, sum(p[0] for p in parts), rtol=1e-10, atol=1e-9)
+    np.testing.assert_allclose(gradient, sum(p[1] for p in parts), rtol=1e-10, atol=1e-9)
+    # The residual check sees each observation's own whitened chi-square.
+    for (chi2, dof), (samples, weights) in zip(
+        factors.pipe_chi2(observations, world_T_body, world_T_line), observations, strict=True
+    ):
+        residual, _, _ = factors.pipe_error(samples, weights, world_T_body, world_T_line)
+        assert dof == 2 * len(samples) and chi2 == pytest.approx(residual @ residual, 1e-12)
 
 
 def test_pipe_residual_is_the_whitened_cross_axis_offset() -> None:
@@ -125,7 +198,7 @@ def test_once_seen_run_with_cut_ends_is_solvable() -> None:
     line = factors.line_pose(samples.mean(axis=0), np.array([0.0, 1.0, 0.0]))
     graph.add(factors.run_gauge_prior(R(0), line, config))
     cross = factors.line_frame_covariances(np.eye(3), line.rotation().matrix(), covs)
-    graph.add(factors.pipe_factor(X(0), R(0), samples, factors.whitening(cross), config))
+    graph.add(factors.pipe_factor(X(0), R(0), [(samples, factors.whitening(cross))], config))
     values = gtsam.Values()
     values.insert(X(0), gtsam.Pose3())
     values.insert(R(0), line.retract(np.array([0.0, 0.0, 0.0, 0.05, -0.05, 0.0])))

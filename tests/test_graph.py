@@ -31,7 +31,9 @@ def _pipe_chain(graph: SlamGraph, rng: np.random.Generator, poses: int) -> None:
         )
         samples_body = samples_world - world_T_body.translation() + rng.normal(0, 0.02, (6, 3))
         cross = factors.line_frame_covariances(np.eye(3), line.rotation().matrix(), covs)
-        graph.add(factors.pipe_factor(X(i), R(0), samples_body, factors.whitening(cross), config))
+        graph.add(
+            factors.pipe_factor(X(i), R(0), [(samples_body, factors.whitening(cross))], config)
+        )
 
 
 def test_batch_refine_reaches_gtsams_levenberg_marquardt_optimum() -> None:
@@ -65,3 +67,32 @@ def test_isam2_evaluates_custom_factors_on_its_own_linearisation_point() -> None
     graph.update()
     graph.relinearise()  # the pose moved by 0.3 m: relinearised, the factor evaluated again
     assert len(seen) >= 2 and all(seen)
+
+
+def test_a_factor_of_several_observations_is_checked_observation_by_observation() -> None:
+    """One pipe factor holds three observations of a run, the middle one 0.5 m off its axis
+    (25 sigma): the residual check names that one and passes the others."""
+    config = FactorsConfig()
+    graph = SlamGraph(SolverConfig())
+    line = factors.line_pose(np.array([0.0, 2.0, -1.0]), np.array([1.0, 0.0, 0.0]))
+    graph.add(factors.pose_prior(X(0), np.eye(4), np.full(6, 0.01)))
+    graph.add(factors.run_gauge_prior(R(0), line, config))
+    graph.add_value(X(0), gtsam.Pose3())
+    graph.add_value(R(0), line)
+    covs = np.tile(np.eye(3) * 0.02**2, (6, 1, 1))
+    weights = factors.whitening(
+        factors.line_frame_covariances(np.eye(3), line.rotation().matrix(), covs)
+    )
+    on_axis = np.column_stack([np.linspace(-1.0, 1.0, 6), np.full(6, 2.0), np.full(6, -1.0)])
+    off_axis = on_axis + np.array([0.0, 0.5, 0.0])
+    observations = [(on_axis, weights), (off_axis, weights), (on_axis, weights)]
+
+    def parts(values: gtsam.Values) -> list[tuple[float, int]]:
+        return factors.pipe_chi2(observations, values.atPose3(X(0)), values.atPose3(R(0)))
+
+    record = graph.add(
+        factors.pipe_factor(X(0), R(0), observations, config), check=True, parts=parts
+    )
+    graph.update()
+    assert graph.due_checks(0, 0.9999) == [record]
+    assert record.failed == [1]
