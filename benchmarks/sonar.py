@@ -5,9 +5,9 @@
 
 Metrics (targets of issue SO in brackets):
 - ``dice``, ``iou``: the learned detector's pipe mask against the simulator's pipe labels
-  (the bins whose echo is dominated by a pipe or fitting and stands out of the noise: the
-  pipe's returns, not its shadow; voted over renders of the ray jitter, see
-  :mod:`frontends.sonar_dataset`), pooled over the pipe pings [>= 0.80, >= 0.70]; the
+  (the bins whose echo energy, integrated over the vertical beam before speckle and noise, is
+  dominated by a pipe or fitting and stands out of the noise: the pipe's returns, not its
+  shadow; see :mod:`frontends.sonar_dataset`), pooled over the pipe pings [>= 0.80, >= 0.70]; the
   per-detector tables also give the mean of the per-ping Dice (``dice_per_image``);
 - ``dir_err_deg``: median angle between a detected axis and the ground-truth run it lies on,
   in the levelled plane [<= 3];

@@ -6,13 +6,10 @@ vehicle poses (altitude, heading, offset to the pipe), so a held-out split share
 the training split but the sonar model. A share of the pings is taken where no pipe, net or
 sewer is in the fan, for the false-positive rate.
 
-Labels are the per-pixel vote of ``LABEL_RENDERS`` renders of the same scene, pose and sonar
-settings. The simulator casts a few dozen elevation rays a beam with random jitter, so only
-2-4 rays reach a pipe in a beam and one render's label (the bins where the pipe's echo
-dominates and stands out of the noise) is a Monte-Carlo draw: two renders of one scene agree
-to a Dice of only 0.74 (18 held-out pings; two 5-render votes agree to 0.85). The vote is that
-label's expectation over the ray jitter, what the scene itself defines; the intensity image
-stays one render, as a real ping is one.
+Labels are the simulator's own (``sim.sensors.sonar``): the class whose echo energy dominates
+each bin where it stands out of the noise. The simulator integrates the echo over the vertical
+beam with fixed rays, so image and label come from the same energies, a function of the scene
+and the pose, and the label shares none of the ping's random draws (speckle and noise).
 
 The simulator is imported inside the functions: the frontend itself never depends on it.
 """
@@ -32,7 +29,6 @@ PIPE_CLASSES = (3, 4, 5, 6, 7)  # pipe, valve, elbow, tee, pipe end: what the U-
 FAN_RANGE_M = 10.5  # the fan's reach on the seabed (10 m slant range), with a margin
 FAN_HALF_ANGLE_RAD = np.radians(70.0)
 MATCH_M = 0.5  # a trace farther than this (median) from every run is a false detection
-LABEL_RENDERS = 5  # renders whose labels are voted (odd: a two-class tie cannot occur)
 
 
 @dataclass(frozen=True)
@@ -209,10 +205,7 @@ def _ping(cfg, world, seabed, sonar_factory, pipe_free: bool, rng: np.random.Gen
     rendered = sonar.render(world_T_sonar, 0)
     if rendered is None:
         return None
-    labels = voted_labels(
-        [rendered.preview["labels"]]
-        + [sonar.render(world_T_sonar, 0).preview["labels"] for _ in range(LABEL_RENDERS - 1)]
-    )
+    labels = rendered.preview["labels"]
     labelled_structure = np.isin(labels, STRUCTURE_CLASSES).any()
     if pipe_free == bool(labelled_structure):
         return None
@@ -239,15 +232,6 @@ def _ping(cfg, world, seabed, sonar_factory, pipe_free: bool, rng: np.random.Gen
         pitch_rad=float(pitch),
         runs_sonar=runs_sonar,
     )
-
-
-def voted_labels(renders: list[np.ndarray]) -> np.ndarray:
-    """Per pixel, the class most of the label images ``renders`` give (ties: the lower code,
-    i.e. rather none or seabed than a structure)."""
-    stack = np.stack(renders)
-    codes = np.arange(int(stack.max()) + 1, dtype=stack.dtype)
-    counts = (stack[None] == codes[:, None, None, None]).sum(axis=1)
-    return np.argmax(counts, axis=0).astype(np.uint8)
 
 
 def _segment_distances(xy: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:

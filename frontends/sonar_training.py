@@ -1,21 +1,22 @@
 """Training of the sonar U-Net on simulated pings (``python -m frontends.train sonar``).
 
 ``python -m frontends.train sonar --seed 0`` writes the shipped weights (twice the same bytes):
-9.5 min of one CPU core, simulation with its label renders included (16-28 min wall on the
-shared two-core machine).
+14 min of one CPU core, the simulation of its 640 pings included (25 min wall on the shared,
+loaded two-core machine); 4000 steps reach a validation Dice of 0.801, 2500 steps 0.799.
 
 Seed 001's recipe where it fits a CPU budget: horizontal flips (p = 0.5), resized crops and
 affine transforms (rotation <= 20 deg, translation <= 50 px, shear <= 20 deg); the input is
 the Wiener-deconvolved fan. Differences, and why: training pairs come from the simulator's
-label masks (600 pings of 60 random worlds, gains and poses, each label voted over renders:
-:mod:`frontends.sonar_dataset`) instead of 114 hand-drawn polygons, resampled to the network
-input as soft masks; the loss is Dice plus binary cross-entropy (Dice alone, seed 001's,
-leaves the probabilities uncalibrated around the 0.5 cut and learns thin pipe edges slowly;
-the cross-entropy term gives every pixel a gradient); the crops are 160 px windows of the
-512 px network input zoomed by 0.85-1.15, most of them centred on a pipe pixel (seed 001
-resizes crops of 70-100 % of the image back to full size; small windows keep a CPU step
-cheap and the scale near the inference scale, and pipes fill under 1 % of a fan); Adam with
-a cosine learning-rate decay replaces SGD at 1e-4, which would not converge in this budget.
+label masks (600 pings of 60 random worlds, gains and poses; each label from its ping's own
+echo energies before speckle and noise: :mod:`frontends.sonar_dataset`) instead of 114
+hand-drawn polygons, resampled to the network input as soft masks; the loss is Dice plus
+binary cross-entropy (Dice alone, seed 001's, leaves the probabilities uncalibrated around
+the 0.5 cut and learns thin pipe edges slowly; the cross-entropy term gives every pixel a
+gradient); the crops are 160 px windows of the 512 px network input zoomed by 0.85-1.15,
+most of them centred on a pipe pixel (seed 001 resizes crops of 70-100 % of the image back
+to full size; small windows keep a CPU step cheap and the scale near the inference scale,
+and pipes fill under 1 % of a fan); Adam with a cosine learning-rate decay replaces SGD at
+1e-4, which would not converge in this budget.
 Everything is drawn from the seed, on one thread, with deterministic kernels, and the
 weights file holds no timings, so a rerun writes the same bytes.
 """
@@ -163,7 +164,7 @@ def train_sonar(
     out: Path | None = None,
     train_count: int = 600,
     validation_count: int = 40,
-    steps: int = 2500,
+    steps: int = 4000,
     batch: int = 8,
 ) -> Path:
     """Simulate the data, train the U-Net, write the weights (default: the shipped file)."""

@@ -179,6 +179,48 @@ def test_sonar_shows_the_pipe_return_and_its_shadow(model):
     assert not np.any(labels[np.ix_(rows, central)] == LabelClass.PIPE)
 
 
+def test_sonar_label_is_the_scenes_not_the_pings_draw():
+    """Image and label come from one elevation integral of fixed rays: pings of one pose with
+    other random draws differ in their speckle only, and the label from the fixed and edge rays
+    is the one 32 rays in every slice give (the fixed rays alone miss the pipe's edges)."""
+    from sim.sensors.sonar import _Rays
+    from sim.sensors.vectors import rotate
+
+    gt_map, seabed = _flat_world()
+    cfg = _config("sonar")
+    world_T_body = _pose(-1.0, 0.0, SEABED_Z + 2.0, yaw=0.4)
+    pings = []
+    for seed in (3, 4):
+        suite = SensorSuite(gt_map, seabed, cfg, np.random.default_rng(seed))
+        pings.append(_by_topic(suite.render(world_T_body, 0)))
+    images = [ping[cfg.mission.topics.sonar_image].image.data for ping in pings]
+    labels = [image_to_array(ping["/sim/labels/sonar"]) for ping in pings]
+    assert not np.array_equal(*images)
+    np.testing.assert_array_equal(*labels)
+    sonar = suite._slots[0].sensor
+    world_T_sonar = world_T_body @ cfg.rig.base_T("sonar")
+
+    def pipe_label(rays: _Rays) -> np.ndarray:
+        directions = rotate(rays.directions, world_T_sonar[:3, :3])
+        hits = sonar.world.scene.cast(world_T_sonar[:3, 3], directions)
+        footprints = sonar._footprints(
+            directions, hits.t, hits.normals, hits.label, rays.beam, rays.weight,
+            rays.elevation_step,
+        )
+        return sonar._labels(sonar._summed([footprints])) == LabelClass.PIPE
+
+    def dice(a: np.ndarray, b: np.ndarray) -> float:
+        return 2.0 * np.sum(a & b) / (a.sum() + b.sum())
+
+    dense = pipe_label(
+        _Rays.make(sonar.cast_azimuths, cfg.sim.sensors.sonar.elevation_rays,
+                   sonar.fan.vertical_rad, 32)
+    )
+    assert dense.sum() > 1000
+    assert dice(labels[0] == LabelClass.PIPE, dense) > 0.93
+    assert dice(pipe_label(sonar.rays), dense) < 0.85
+
+
 def test_lidar_rings_and_wall_inside_the_sewer(layout):
     cfg = _config("lidar")
     suite = SensorSuite(layout.map, layout.seabed, cfg, np.random.default_rng(4))
@@ -300,7 +342,8 @@ def test_every_message_survives_cdr_serialization(layout):
 
 def test_sonar_bin_energy_and_dominant_class_match_a_dense_sum():
     """The sonar spreads only the (class, beam) rows that occur; the result must be the
-    dense per-class sum, and the dominant class its argmax (the first of equals)."""
+    dense per-class sum, the dominant class its argmax (the first of equals) and its energy the
+    max."""
     from sim.sensors.sonar import _energy_by_class, _exponential
 
     rng = np.random.default_rng(2)
@@ -315,8 +358,9 @@ def test_sonar_bin_energy_and_dominant_class_match_a_dense_sum():
     dense = np.zeros((4, n_beams, n_bins))
     for k, b, f, la, d in zip(klass, beam, first, last, density, strict=True):
         dense[k, b, f:la] += d
-    total, dominant = _energy_by_class(klass, beam, first, last, density, n_beams, n_bins)
+    total, dominant, best = _energy_by_class(klass, beam, first, last, density, n_beams, n_bins)
     np.testing.assert_allclose(total, dense.sum(axis=0), atol=1e-5)
+    np.testing.assert_allclose(best, dense.max(axis=0), atol=1e-5)
     lit = dense.max(axis=0) > 1e-4  # ties of exact zeros and float noise aside
     assert np.mean(dominant[lit] == dense.argmax(axis=0)[lit]) > 0.999
     draws = _exponential(rng, (400, 500))

@@ -78,16 +78,6 @@ def test_split_at_corner_cuts_an_elbow_and_keeps_a_bend():
     assert len(split_at_corner(bend, 0.06, 1.0)) == 1
 
 
-def test_voted_labels_take_each_pixels_majority_and_break_ties_low():
-    from frontends.sonar_dataset import voted_labels
-
-    a = np.array([[3, 3, 1, 0]], np.uint8)
-    b = np.array([[3, 1, 1, 8]], np.uint8)
-    c = np.array([[1, 3, 3, 3]], np.uint8)
-    np.testing.assert_array_equal(voted_labels([a, b, c]), [[3, 3, 1, 0]])
-    assert voted_labels([a, b, c]).dtype == np.uint8
-
-
 @pytest.fixture(scope="module")
 def held_out_pings():
     from frontends.sonar_dataset import generate

@@ -34,7 +34,8 @@ Topics (each message has the header stamp and frame of the sensor message it lab
   ``instance`` (uint32): point ``i`` of the label cloud labels point ``i`` of the sensor cloud.
 - ``/sim/labels/sonar``: ``sensor_msgs/Image`` ``mono8`` of ``height = range bins`` and
   ``width = beams`` (the sonar image's own layout, row = range bin); each pixel holds the class
-  whose echo energy dominates the bin, where the bin's echo stands out of the noise (0 else).
+  whose echo energy dominates the bin, where the bin's echo stands out of the noise (0 else),
+  from the energies the image is made of, before its speckle and noise (``sim.sensors.sonar``).
 - ``/sim/labels/camera``: ``sensor_msgs/Image`` ``mono8`` per-pixel class mask (8 where net
   twine covers more than a quarter of the pixel, 12 inside a hole's outline, 0 elsewhere) and
   ``/sim/labels/camera_holes``: ``std_msgs/String`` JSON ``{"holes": [{"id", "instance",

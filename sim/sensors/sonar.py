@@ -1,20 +1,31 @@
 """Forward-looking multibeam imaging sonar (seeds 001 and 004), ray-cast.
 
-Per ping, every ``beam_stride``-th beam casts ``elevation_rays`` rays spread over the vertical
-aperture, so a bin sums every return at its range whatever its elevation: the elevation
-ambiguity of a real FLS. A ray returns ``reflectivity * cos(incidence)^k`` weighted by the
-transmit beam pattern, spread over the range extent its elevation slice covers on the surface
-(``r dphi tan(incidence)``: long on the grazing seabed, one bin on a pipe crest). Rays stopped
-by a pipe never reach the seabed behind it: the acoustic shadow. The receive array's beam
-pattern (a sinc^2 main lobe with side lobes at ``side_lobe_db``) smears strong returns across
-neighbouring beams; then Rayleigh / gamma speckle, range-growing noise, a residual TVG slope
-and 8-bit log compression, as on a real display.
+A real FLS bin sums every return at its range over the whole vertical beam: the elevation
+ambiguity. Per ping, every ``beam_stride``-th beam casts ``elevation_rays`` fixed rays at the
+centres of equal slices of the vertical aperture, each standing for its slice; where two
+neighbouring rays return from different classes (a pipe's silhouette on the seabed behind it,
+its contact line, a rock's outline, the edge of a shadow), both slices are cast again with
+``EDGE_RAYS`` rays each, so an edge falls where the geometry puts it, not on the slice grid;
+so are the slices on a pipe, fitting or rock, whose curvature one ray's footprint misses
+(over 8 pipe pings, labels from these rays agree with those from 32 rays in every slice to a
+pipe Dice of 0.96; the fixed rays alone, 0.78).
+The bin energies are then the elevation integral of the echo, a function of the scene and the
+pose; the only random draws of a ping are its speckle and noise, as in a real sonar. A ray
+returns ``reflectivity * cos(incidence)^k`` weighted by the transmit beam pattern, spread over
+the range extent its elevation slice covers on the surface (``r dphi tan(incidence)``: long on
+the grazing seabed, one bin on a pipe crest). Rays stopped by a pipe never reach the seabed
+behind it: the acoustic shadow. The receive array's beam pattern (a sinc^2 main lobe with side
+lobes at ``side_lobe_db``) smears strong returns across neighbouring beams; then Rayleigh /
+gamma speckle, range-growing noise, a residual TVG slope and 8-bit log compression, as on a
+real display.
 
 Message (``cfg.mission.topics.sonar_image``, frame ``sonar``, FLU, tilted down by the rig):
 ``marine_acoustic_msgs/ProjectedSonarImage`` built with ``slam.mission.fan_to_sonar_image``
 (beam directions in the message's own Z-forward, X-up convention; data ``[range_bin][beam]``
 uint8). Labels on ``/sim/labels/sonar``: mono8 image of the same ``range bins x beams`` layout
-holding the class that dominates each bin where it stands out of the noise.
+holding the class that dominates each bin's echo energy where it stands out of the noise: the
+same energies as the image, before speckle and noise, so the label is the scene's and not the
+ping's draw.
 """
 
 from __future__ import annotations
@@ -65,6 +76,9 @@ SONAR_MODELS: dict[str, FanGeometry] = {
 
 MAX_SPREAD_M = 0.6  # cap on the range extent of one ray's footprint (grazing incidence)
 LABEL_SNR = 3.0  # a bin is labelled when its return exceeds this multiple of the noise level
+# Rays that replace a fixed ray in a slice on an edge or a structure: the edge's elevation to an
+# eighth of a slice (0.1 deg with the defaults: under 1 cm at 5 m, half a range bin).
+EDGE_RAYS = 8
 DISPLAY_RANGE_DB = 30.0  # dynamic range of the 8-bit display above the noise floor
 
 
@@ -86,13 +100,11 @@ class SonarSensor(SimSensor):
         self.ranges = np.arange(
             cfg.min_range_m + cfg.range_resolution_m / 2, cfg.max_range_m, cfg.range_resolution_m
         )
-        self.elevation_step = fan.vertical_rad / cfg.elevation_rays
-        self.elevations = (
-            np.arange(cfg.elevation_rays) + 0.5
-        ) * self.elevation_step - fan.vertical_rad / 2
-        # Transmit pattern across the vertical aperture: -3 dB at the aperture's edges.
-        self.elevation_weight = np.exp(
-            -0.5 * (self.elevations / (fan.vertical_rad / 2 / 1.18)) ** 2
+        self.rays = _Rays.make(self.cast_azimuths, cfg.elevation_rays, fan.vertical_rad, 1)
+        # Every slice's edge rays, slice by slice in the fixed rays' order: a ping picks those of
+        # its edge slices.
+        self.edge_rays = _Rays.make(
+            self.cast_azimuths, cfg.elevation_rays, fan.vertical_rad, EDGE_RAYS
         )
         self.kernel = _beam_kernel(fan, cfg)
         # Gaussian range blur of the pulse (about one bin).
@@ -111,60 +123,23 @@ class SonarSensor(SimSensor):
         """The sonar image and its label mask."""
         return [(self.topic, SONAR_IMAGE), (f"{LABEL_TOPIC_PREFIX}/sonar", IMAGE)]
 
-    def _ray_directions(self) -> np.ndarray:
-        # Jitter each ping's elevations inside their slice so the fixed ray pattern does not
-        # print on the image.
-        jitter = self.rng.uniform(-0.5, 0.5, (len(self.cast_azimuths), len(self.elevations)))
-        el = self.elevations[None, :] + jitter * self.elevation_step
-        az = self.cast_azimuths[:, None]
-        return np.stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)], -1).reshape(
-            -1, 3
-        )
-
     def sees_its_world(self, world_T_sensor: np.ndarray) -> np.ndarray:
         """Outside the sewer, where the sonar is not used."""
         return ~self.world.inside_sewer(world_T_sensor[:, :3, 3])
 
     def render(self, world_T_sensor: np.ndarray, stamp_ns: int) -> Rendered | None:
         """One ping (none inside the sewer, where the sonar is not used)."""
-        cfg = self.cfg
         if not self.sees_its_world(world_T_sensor[None])[0]:
             return None
-        directions_sensor = self._ray_directions()
-        rotation = world_T_sensor[:3, :3]
-        directions_world = rotate(directions_sensor, rotation)
-        hits = self.world.scene.cast(world_T_sensor[:3, 3], directions_world)
-        n_beams, n_bins = len(self.cast_azimuths), len(self.ranges)
-        cos_inc = np.clip(-np.einsum("ij,ij->i", hits.normals, directions_world), 1e-3, 1.0)
-        cos_inc = np.where(hits.hit, cos_inc, 1e-3)
-        strength = REFLECTIVITY[hits.label] * cos_inc ** FALLOFF[hits.label]
-        strength *= np.tile(self.elevation_weight, n_beams)
-        tan_inc = np.sqrt(1.0 - cos_inc**2) / cos_inc
-        spread = np.clip(
-            np.where(hits.hit, hits.t, 0.0) * self.elevation_step * tan_inc,
-            cfg.range_resolution_m,
-            MAX_SPREAD_M,
-        )
-        valid = hits.hit & (hits.t < cfg.max_range_m) & (hits.t > cfg.min_range_m) & (strength > 0)
-        beam = np.repeat(np.arange(n_beams), len(self.elevations))[valid]
-        t, spread, strength = hits.t[valid], spread[valid], strength[valid]
-        label = hits.label[valid]
-        first = np.clip(
-            ((t - spread / 2 - cfg.min_range_m) / cfg.range_resolution_m).astype(int), 0, n_bins
-        )
-        last = np.clip(
-            ((t + spread / 2 - cfg.min_range_m) / cfg.range_resolution_m).astype(int) + 1, 0, n_bins
-        )
-        # Energy per bin: each footprint spreads its strength evenly over its bins.
-        density = strength / np.maximum(last - first, 1)
-        classes, class_index = np.unique(label, return_inverse=True)
-        total, dominant = _energy_by_class(class_index, beam, first, last, density, n_beams, n_bins)
+        energy = self._energy(world_T_sensor[:3, 3], world_T_sensor[:3, :3])
         # Both kernels are symmetric, so OpenCV's correlation is the convolution; zero beyond
         # the fan's edge beams, mirrored at the first and last range bins.
-        echo = cv2.filter2D(total, -1, self.kernel[:, None], borderType=cv2.BORDER_CONSTANT)
+        echo = cv2.filter2D(
+            energy.total, -1, self.kernel[:, None], borderType=cv2.BORDER_CONSTANT
+        )
         echo = cv2.filter2D(echo, -1, self.range_kernel[None, :], borderType=cv2.BORDER_REFLECT)
         intensity = self._acoustics(self._to_full_beams(echo))
-        labels = self._labels(total, classes, dominant)
+        labels = self._labels(energy)
         messages = [
             (self.topic, SONAR_IMAGE, self._message(intensity, stamp_ns)),
             (
@@ -183,6 +158,98 @@ class SonarSensor(SimSensor):
             "azimuths": self.azimuths,
         }
         return Rendered(messages, preview, float(structure.mean()))
+
+    def _energy(self, origin: np.ndarray, rotation: np.ndarray) -> _BinEnergy:
+        """Echo energy per (cast beam, bin) from ``origin`` with sonar-to-world ``rotation``.
+        One cast of the fixed rays, then one of the edge rays of the slices whose ray
+        returns from another class than a neighbour's (either of them in range) or from
+        anything but the seabed (each such slice's own ray dropped)."""
+        rays, edge_rays = self.rays, self.edge_rays
+        directions_world = rotate(rays.directions, rotation)
+        hits = self.world.scene.cast(origin, directions_world)
+        label = hits.label.reshape(len(self.cast_azimuths), -1)
+        near = (hits.t < self.cfg.max_range_m).reshape(label.shape)
+        # A class change between rays that both reach beyond the last bin cannot show.
+        step = (label[:, 1:] != label[:, :-1]) & (near[:, 1:] | near[:, :-1])
+        # Slices on an edge, and those on anything but the seabed: pipes, fittings and rocks
+        # curve within a slice, where one ray's linear footprint misplaces the echo.
+        edge = (label > LabelClass.SEABED) & near
+        edge[:, 1:] |= step
+        edge[:, :-1] |= step
+        edge = edge.reshape(-1)
+        keep = ~edge
+        edge_index = (np.flatnonzero(edge)[:, None] * EDGE_RAYS + np.arange(EDGE_RAYS)).reshape(-1)
+        edge_world = rotate(edge_rays.directions[edge_index], rotation)
+        edge_hits = self.world.scene.cast(origin, edge_world)
+        return self._summed(
+            [
+                self._footprints(
+                    directions_world[keep],
+                    hits.t[keep],
+                    hits.normals[keep],
+                    hits.label[keep],
+                    rays.beam[keep],
+                    rays.weight[keep],
+                    rays.elevation_step,
+                ),
+                self._footprints(
+                    edge_world,
+                    edge_hits.t,
+                    edge_hits.normals,
+                    edge_hits.label,
+                    edge_rays.beam[edge_index],
+                    edge_rays.weight[edge_index],
+                    edge_rays.elevation_step,
+                ),
+            ]
+        )
+
+    def _summed(self, footprints: list[tuple[np.ndarray, ...]]) -> _BinEnergy:
+        """The bin energies of sets of ``_footprints``."""
+        label, beam, first, last, density = (
+            np.concatenate(parts) for parts in zip(*footprints, strict=True)
+        )
+        classes, class_index = np.unique(label, return_inverse=True)
+        total, dominant, best = _energy_by_class(
+            class_index, beam, first, last, density, len(self.cast_azimuths), len(self.ranges)
+        )
+        return _BinEnergy(total, classes, dominant, best)
+
+    def _footprints(
+        self,
+        directions_world: np.ndarray,
+        t: np.ndarray,
+        normals: np.ndarray,
+        label: np.ndarray,
+        beam: np.ndarray,
+        weight: np.ndarray,
+        elevation_step: float,
+    ) -> tuple[np.ndarray, ...]:
+        """Range footprints of rays ``directions_world`` with first hits at ``t`` (inf: a
+        miss) on surfaces ``normals`` of class ``label``, in cast beam ``beam``, of transmit
+        weight ``weight``, each standing for an elevation slice ``elevation_step`` (rad) wide:
+        ``(class, beam, first bin, end bin, energy per bin)`` of the rays that return."""
+        cfg = self.cfg
+        n_bins = len(self.ranges)
+        hit = np.isfinite(t)
+        cos_inc = np.clip(-np.einsum("ij,ij->i", normals, directions_world), 1e-3, 1.0)
+        cos_inc = np.where(hit, cos_inc, 1e-3)
+        strength = REFLECTIVITY[label] * cos_inc ** FALLOFF[label] * weight
+        tan_inc = np.sqrt(1.0 - cos_inc**2) / cos_inc
+        spread = np.clip(
+            np.where(hit, t, 0.0) * elevation_step * tan_inc, cfg.range_resolution_m, MAX_SPREAD_M
+        )
+        valid = hit & (t < cfg.max_range_m) & (t > cfg.min_range_m) & (strength > 0)
+        t, spread, strength = t[valid], spread[valid], strength[valid]
+        first = np.clip(
+            ((t - spread / 2 - cfg.min_range_m) / cfg.range_resolution_m).astype(int), 0, n_bins
+        )
+        last = np.clip(
+            ((t + spread / 2 - cfg.min_range_m) / cfg.range_resolution_m).astype(int) + 1, 0, n_bins
+        )
+        # Energy per bin: each footprint spreads its strength evenly over its bins.
+        density = strength / np.maximum(last - first, 1)
+        return label[valid], beam[valid], first, last, density
 
     def _message(self, intensity: np.ndarray, stamp_ns: int) -> Any:
         """The ProjectedSonarImage of a ping (beams, bins): the beam geometry is the same
@@ -263,18 +330,27 @@ class SonarSensor(SimSensor):
         np.clip(power, 0.0, 255.0, out=power)
         return power.astype(np.uint8)
 
-    def _labels(self, total: np.ndarray, classes: np.ndarray, dominant: np.ndarray) -> np.ndarray:
-        """mono8 (bins, beams): the dominant class where the return stands out of the noise
-        (decided per cast beam, each beam taking its nearest cast beam's label)."""
-        if len(classes) == 0:
+    def _labels(self, energy: _BinEnergy) -> np.ndarray:
+        """mono8 (bins, beams): the dominant class where the return stands out of the noise.
+        A beam between two cast beams takes the energies interpolated as the image's are (see
+        ``_to_full_beams``): the interpolated total against the noise, and the class of the
+        neighbour whose dominant energy, weighted by its share, is the larger."""
+        if len(energy.classes) == 0:
             return np.zeros((len(self.ranges), len(self.azimuths)), np.uint8)
-        labels = classes[dominant].astype(np.uint8)
+        cast = energy.classes.astype(np.uint8)[energy.dominant]
+        best = energy.best
+        following, following_best = (np.concatenate([a[1:], a[-1:]]) for a in (cast, best))
+        stride = self.cfg.beam_stride
+        labels = np.empty((len(self.azimuths), len(self.ranges)), np.uint8)
+        for phase in range(stride):
+            rows = labels[phase::stride]
+            k = len(rows)
+            weight = np.float32(phase / stride)
+            upper = weight * following_best[:k] > (np.float32(1.0) - weight) * best[:k]
+            np.copyto(rows, np.where(upper, following[:k], cast[:k]))
+        total = self._to_full_beams(energy.total)
         labels[total * self.cfg.gain < LABEL_SNR * self._noise_level] = LabelClass.NONE
-        nearest = np.minimum(
-            np.round(np.arange(len(self.azimuths)) / self.cfg.beam_stride).astype(int),
-            len(self.cast_azimuths) - 1,
-        )
-        return np.ascontiguousarray(labels[nearest].T)
+        return np.ascontiguousarray(labels.T)
 
     def write_preview(self, preview: Any, path: Path) -> None:
         """The ping as a fan in Cartesian coordinates beside its label mask."""
@@ -282,6 +358,51 @@ class SonarSensor(SimSensor):
 
         save_sonar_preview(
             preview["intensity"], preview["labels"], preview["ranges"], preview["azimuths"], path
+        )
+
+
+@dataclass(frozen=True)
+class _BinEnergy:
+    """Echo energy per (cast beam, bin): the total, the classes that return (codes), each
+    bin's dominant class as an index into them, and that class's energy."""
+
+    total: np.ndarray
+    classes: np.ndarray
+    dominant: np.ndarray
+    best: np.ndarray
+
+
+@dataclass(frozen=True)
+class _Rays:
+    """Fixed rays at the centres of ``per_slice`` equal sub-slices of each of a fan's
+    elevation slices, cast beam by cast beam, slice by slice: directions (N, 3) in the FLU
+    sonar frame, cast beam, transmit weight (the sub-slice's share) and sub-slice width
+    (rad)."""
+
+    directions: np.ndarray
+    beam: np.ndarray
+    weight: np.ndarray
+    elevation_step: float
+
+    @classmethod
+    def make(
+        cls, cast_azimuths: np.ndarray, n_slices: int, vertical_rad: float, per_slice: int
+    ) -> _Rays:
+        """The rays of ``per_slice`` sub-slices in each of ``n_slices`` across
+        ``vertical_rad`` in every beam of ``cast_azimuths``."""
+        step = vertical_rad / (n_slices * per_slice)
+        el = (np.arange(n_slices * per_slice) + 0.5) * step - vertical_rad / 2
+        # Transmit pattern across the vertical aperture: -3 dB at the aperture's edges.
+        weight = np.exp(-0.5 * (el / (vertical_rad / 2 / 1.18)) ** 2) / per_slice
+        az = cast_azimuths[:, None]
+        directions = np.stack(
+            np.broadcast_arrays(np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)), -1
+        ).reshape(-1, 3)
+        return cls(
+            directions,
+            np.repeat(np.arange(len(cast_azimuths)), len(el)),
+            np.tile(weight, len(cast_azimuths)),
+            step,
         )
 
 
@@ -310,18 +431,18 @@ def _energy_by_class(
     density: np.ndarray,
     n_beams: int,
     n_bins: int,
-) -> tuple[np.ndarray, np.ndarray]:
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Echo energy per (beam, bin) of footprints ``klass``, ``beam``, bins ``[first, last)``,
-    ``density`` per bin: the sum over classes (n_beams, n_bins) float32, and the class whose
+    ``density`` per bin: the sum over classes (n_beams, n_bins) float32, the class whose
     energy dominates each bin (the first of equals; the running sums leave float32 residues
-    where footprints end, so empty bins may name any class: label by energy). Only the
-    (class, beam) rows that occur are spread: a pipe crosses a few dozen beams, most often
-    side by side, the seabed nearly all of them."""
+    where footprints end, so empty bins may name any class: label by energy) and that
+    class's energy. Only the (class, beam) rows that occur are spread: a pipe crosses a few
+    dozen beams, most often side by side, the seabed nearly all of them."""
     total = np.zeros((n_beams, n_bins), np.float32)
     best = np.zeros((n_beams, n_bins), np.float32)
     dominant = np.zeros((n_beams, n_bins), np.intp)
     if len(klass) == 0:
-        return total, dominant
+        return total, dominant, best
     pairs, row = np.unique(klass * n_beams + beam, return_inverse=True)
     layers = _spread(row, first, last, density, len(pairs), n_bins)
     pair_class, pair_beam = np.divmod(pairs, n_beams)
@@ -336,7 +457,7 @@ def _energy_by_class(
         total[rows] += layer
         dominant[rows] = np.where(layer > best[rows], k, dominant[rows])
         best[rows] = np.maximum(best[rows], layer)
-    return total, dominant
+    return total, dominant, best
 
 
 def _spread(
