@@ -584,6 +584,16 @@ class Backend:
         """Hold a pipe observation for its run's factor from its keyframe (see ``_update``)."""
         self._pipe_queue.setdefault((run.id, item.frame, check), (run, []))[1].append(item)
 
+    def _run_items(self, run_id: int) -> list[_Item]:
+        """Every pipe observation of a run: in its factors and queued for the next update (an
+        undo requeues the others of the factor it removed, and the map may be asked for
+        before that update)."""
+        items = [item for record in self._run_factors.get(run_id, []) for item in record.tag[1]]
+        for (queued_id, _, _), (_, queued) in self._pipe_queue.items():
+            if queued_id == run_id:
+                items.extend(queued)
+        return items
+
     def _tie_ends(
         self, run: RunTrack, item: _Item, samples_world: np.ndarray, covs_world: tuple
     ) -> None:
@@ -891,10 +901,9 @@ class _Estimate:
 
     def run(self, track: RunTrack) -> tuple[np.ndarray, np.ndarray]:
         samples = []
-        for record in self.backend._run_factors.get(track.id, []):
-            for item in record.tag[1]:
-                world_T_kf = self.backend._value(X(item.frame)).matrix()
-                samples.append(item.p_kf @ world_T_kf[:3, :3].T + world_T_kf[:3, 3])
+        for item in self.backend._run_items(track.id):
+            world_T_kf = self.backend._value(X(item.frame)).matrix()
+            samples.append(item.p_kf @ world_T_kf[:3, :3].T + world_T_kf[:3, 3])
         return self.backend._value(track.key).matrix(), np.vstack(samples)
 
     def plane(self, track: PlaneTrack) -> tuple[np.ndarray, float, np.ndarray | None]:

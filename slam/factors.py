@@ -224,7 +224,8 @@ def pipe_factor(
     evaluated without Jacobians, by ``sqrt(2 rho(|e_i|)) / |e_i|``, so that the factor's error
     (half its squared norm) is ``sum_i rho(|e_i|)``. (With a kernel the Jacobians are thus
     GTSAM's reweighted ones, not derivatives of that scaled residual: check them numerically
-    with ``robust_kernel="none"``.)
+    with ``robust_kernel="none"``.) The kernel being inside the factor, :func:`whitened_chi2`
+    would see its scaled residual: check the observations with :func:`pipe_chi2`.
     """
     samples_body = np.concatenate([np.asarray(s, dtype=float) for s, _ in observations])
     weights = np.concatenate([np.asarray(w, dtype=float) for _, w in observations])

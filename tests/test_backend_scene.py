@@ -9,7 +9,7 @@ from backend_scene import POINT_SIGMA_M, Scene, make_scene
 
 from eval.metrics import evaluate
 from frontends.observations import Odometry, PointKind, PointObservation
-from slam.backend import Backend, BackendResult, _Item
+from slam.backend import Backend, BackendResult, _Estimate, _Item
 from slam.backend_config import BackendConfig, KeyframeConfig
 from slam.keyframes import Keyframer
 
@@ -41,6 +41,17 @@ def _feed(
             backend.add_observation(observation, landmark=landmark)
         backend.add_odometry(increment)
     return backend.finish()
+
+
+def _feed_prefix(backend: Backend, scene: Scene, count: int) -> None:
+    """Feed the scene's first ``count`` odometry messages with their observations and depths
+    (no ``finish``)."""
+    for i, increment in enumerate(scene.odometry[:count]):
+        for observation in scene.observations:
+            if increment.start_ns < observation.stamp_ns <= increment.end_ns:
+                backend.add_observation(observation)
+        backend.add_absolute(scene.depths[i])
+        backend.add_odometry(increment)
 
 
 @pytest.fixture(scope="module")
@@ -124,15 +135,7 @@ def test_injected_wrong_association_is_detected_and_undone(scene: Scene) -> None
 
     # Run the first 150 odometry messages, then force the wrong observation onto the first
     # confirmed valve and feed the rest.
-    first = Scene(
-        scene.truth, scene.odometry[:150], scene.depths, scene.observations, scene.points, scene.run
-    )
-    for i, increment in enumerate(first.odometry):
-        for observation in scene.observations:
-            if scene.odometry[i].start_ns < observation.stamp_ns <= increment.end_ns:
-                backend.add_observation(observation)
-        backend.add_absolute(scene.depths[i])
-        backend.add_odometry(increment)
+    _feed_prefix(backend, scene, 150)
     inject(150)
     rest = Scene(
         scene.truth,
@@ -199,3 +202,22 @@ def test_drift_since_a_track_was_seen_restarts_when_it_is_seen_again(scene: Scen
     later = backend._relative_pose_cov(track, backend.keyframer.last.index)
     now = backend._pose_covariance(backend.keyframer.last.index)
     assert np.trace(later) < np.trace(now - backend._pose_covariance(first))
+
+
+def test_observations_kept_by_a_partial_undo_stay_in_the_map_before_the_next_update(
+    scene: Scene,
+) -> None:
+    """A run's observations of one keyframe are one factor; undoing one of them requeues the
+    others for the next update, and a map asked for meanwhile still holds their samples."""
+    backend = Backend(BackendConfig(), lambda frame: np.eye(4), world_T_body0=scene.truth.poses[0])
+    _feed_prefix(backend, scene, 150)
+    record = next(
+        r for records in backend._run_factors.values() for r in records if len(r.tag[1]) >= 2
+    )
+    track, items = record.tag[0], record.tag[1]
+    estimate = _Estimate(backend)
+    before = len(estimate.run(track)[1])
+    record.failed = [0]
+    backend._undo(record)
+    assert len(estimate.run(track)[1]) == before - len(items[0].p_kf)
+    backend.map()
