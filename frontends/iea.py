@@ -403,6 +403,29 @@ def _on_model(xyz: np.ndarray, from_centre: np.ndarray, transform: np.ndarray, v
     return near_centre[np.isfinite(gap)]
 
 
+def _new_valve(xyz: np.ndarray, from_centre: np.ndarray,
+               registration: tuple[np.ndarray, float, float], diameter: float, own: np.ndarray,
+               tree: cKDTree, instances: np.ndarray, instance_class: dict[int, int],
+               cfg: StereoConfig) -> Valve3D:
+    """The valve a registration ``(sensor_T_model, fitness, rmse)`` (:func:`register_valve`,
+    on a pipe ``diameter`` wide) found: its type read from the cloud (``tree``: see
+    :func:`_valve_type_from_ports`); its points ``own`` and those on its registered model
+    (:func:`_on_model`; its body's flanks often fall outside the steal radius or sit under the
+    pipe label) made a new valve instance (in place)."""
+    transform, fitness, rmse = registration
+    axis = transform[:3, 0] / np.linalg.norm(transform[:3, 0])
+    valve_type, port_side = _valve_type_from_ports(tree, transform[:3, 3], axis, diameter)
+    points = np.union1d(own, _on_model(xyz, from_centre, transform, valve_type, port_side,
+                                       diameter, cfg))
+    vid = max(instance_class, default=-1) + 1
+    instances[points] = vid
+    instance_class[vid] = VALVE
+    # The model's origin is the valve centre on the pipe axis; the mean of the points (the
+    # seed's centre) sits on the visible top instead.
+    return Valve3D(transform[:3, 3].copy(), axis, valve_type, fitness, rmse, points, vid,
+                   diameter)
+
+
 def _merge_close(xyz: np.ndarray, sets: list[np.ndarray], radius: float) -> list[np.ndarray]:
     """Point sets whose centroids are closer than ``radius`` joined (a valve's body and handle
     can come apart in the segmentation; two valves are never that close)."""
@@ -607,14 +630,14 @@ def _axes_meet(a: PipeRun3D, b: PipeRun3D) -> tuple[float, float]:
     return (c * e - d) / (1.0 - c * c), (e - c * d) / (1.0 - c * c)
 
 
-def _corner_elbows(runs: list[PipeRun3D], pipe_ends: list[np.ndarray],
-                   joints: list[np.ndarray], cfg: StereoConfig) -> list[np.ndarray]:
+def _corner_elbows(runs: list[PipeRun3D], joints: list[np.ndarray], cfg: StereoConfig
+                   ) -> list[np.ndarray]:
     """Elbows between runs of two instances (the segmentation fitted each leg a cylinder of
     its own, so no skeleton bends there): two runs of two directions whose free ends (a real
     end or cut by the view) lie within the union distance or two diameters of where their axes
     meet (within a diameter); not at a joint found already (``joints``). Each such end is
-    moved to the meeting point on its axis and becomes an elbow end, and leaves
-    ``pipe_ends`` (in place); returns the elbows."""
+    moved to the meeting point on its axis and becomes an elbow end (in place); returns the
+    elbows."""
     cos_parallel = np.cos(np.radians(cfg.union_angle_deg))
     corners: list[np.ndarray] = []
     for a, b in itertools.combinations(runs, 2):
@@ -634,8 +657,6 @@ def _corner_elbows(runs: list[PipeRun3D], pipe_ends: list[np.ndarray],
                                 for run, k in zip((a, b), ends, strict=True)):
             continue
         for run, k, point in zip((a, b), ends, on, strict=True):
-            end = run.p1 if k else run.p0
-            pipe_ends[:] = [p for p in pipe_ends if np.linalg.norm(p - end) > 1e-9]
             if k:
                 run.p1 = point
             else:
@@ -720,14 +741,12 @@ def _stop_at_body(run: PipeRun3D, k: int, valve_xyz: np.ndarray) -> None:
             run.p0 = run.p0 + face * run.direction
 
 
-def _classify_ends(runs, valves, valve_xyz, elbows, tees, pipe_xyz, tree, cfg
-                   ) -> list[np.ndarray]:
+def _classify_ends(runs, valves, valve_xyz, elbows, tees, pipe_xyz, tree, cfg) -> None:
     """Label each run end (elbow, tee, valve, a real end, or cut by the view) in place, take
     an elbow or tee end to the joint, a valve end to the body of a valve seen whole (its
     points ``valve_xyz``, one array a valve) and a free end to where the pipe points
-    ``pipe_xyz`` stop along the axis; returns the real pipe ends. ``tree``: see
-    :func:`_seen` (None only without runs)."""
-    pipe_ends: list[np.ndarray] = []
+    ``pipe_xyz`` stop along the axis. ``tree``: see :func:`_seen` (None only without
+    runs)."""
     joints = [(e, "elbow") for e in elbows] + [(t, "tee") for t in tees]
     # A fitting's sockets (pipe in seed 000's labels) reach 0.9 of the widest joined pipe's
     # diameter along each run: a narrow branch's own points stop that far short of the joint.
@@ -756,12 +775,10 @@ def _classify_ends(runs, valves, valve_xyz, elbows, tees, pipe_xyz, tree, cfg
                 outward = run.direction if k else -run.direction
                 if _seen(tree, end + outward * 2.0 * run.diameter_m, cfg):
                     run.ends[k] = "end"
-                    pipe_ends.append(end.copy())
             if k:
                 run.p1 = end
             else:
                 run.p0 = end
-    return pipe_ends
 
 
 def _free_end(run: PipeRun3D, k: int, pipe_xyz: np.ndarray, cfg: StereoConfig) -> np.ndarray:
@@ -803,6 +820,44 @@ def _joint_end(run: PipeRun3D, k: int, joints: list[tuple[np.ndarray, str]],
                 and np.linalg.norm(point - foot) < max(run.diameter_m, 0.5 * width)):
             best, best_dist = (foot, kind), dist
     return best
+
+
+def _instance_runs(xyz: np.ndarray, instances: np.ndarray, fitted: list[Cylinder | None],
+                   crumbs: list[np.ndarray], cfg: StereoConfig
+                   ) -> tuple[list[PipeRun3D], list[np.ndarray], list[np.ndarray]]:
+    """Runs, elbows and tees of the pipe instances (ids 0 .. len(``fitted``) - 1, each with
+    its segmentation cylinder or None) as ``instances`` holds them now (after the valves took
+    their points), united and lengthened over the point clusters ``crumbs``."""
+    runs, elbows, tees = [], [], []
+    for k, cylinder in enumerate(fitted):
+        members = np.flatnonzero(instances == k)
+        if len(members) < cfg.min_pipe_points:
+            continue
+        r, e, t = pipe_runs(xyz, members, k, cfg, cylinder)
+        if not r:
+            # Too short a piece for a skeleton chain (a pipe cut by matching gaps): its
+            # principal axis, for the union to join to the rest of its pipe.
+            r = [_principal_run(xyz[members], k, cfg, cylinder)]
+        if cylinder is not None:
+            r = _check_runs(r, cylinder, xyz[members], k, cfg)
+            if len(r) == 1:
+                e, t = [], []  # one straight pipe: its skeleton's bends and forks were noise
+        runs += r
+        elbows += e
+        tees += t
+    # Lengthened runs of one sparse pipe (crumbs between its pieces) may now meet: unite
+    # again. Pieces shorter than a pipe run may be (the segmentation's bound) left after
+    # the union are skeleton loops and spurs at elbows and junctions.
+    runs = unite_runs(_lengthened(unite_runs(runs, cfg), crumbs, cfg), cfg)
+    return ([r for r in runs if r.length_m >= cfg.min_length_diameters * r.diameter_m],
+            elbows, tees)
+
+
+def _off_valves(point: np.ndarray, valves: list[Valve3D]) -> bool:
+    """Whether ``point`` lies outside every valve's body (its reach along the flow axis, as a
+    distance from the centre)."""
+    return all(np.linalg.norm(point - v.centre) > VALVE_HALF_LENGTH * v.diameter_m
+               for v in valves)
 
 
 def _instance_cylinder(points: np.ndarray, cylinders: Sequence[Cylinder], cfg) -> Cylinder | None:
@@ -864,8 +919,8 @@ def extract(
     # A third port's pipe is labelled pipe: probing the labelled points alone, a rock or the
     # seabed rising beside a 2-way valve is no port.
     labelled = xyz[labels > 0]
-    cloud_tree = cKDTree(labelled[downsample(labelled, cfg.grow_radius_m / 2.0)]) if clusters \
-        else None
+    cloud_tree = cKDTree(labelled[downsample(labelled, cfg.grow_radius_m / 2.0)]) \
+        if len(labelled) else None
     largest = max((diameter_at(m) for m in clusters), default=0.0)
     # A valve's body and handle can come apart in the segmentation; two valves are never
     # closer than a valve's length (1.5 pipe diameters from the centre either way).
@@ -884,50 +939,15 @@ def extract(
         _, transform, fitness, rmse = register_valve(xyz[points], up, diameter, cfg, xyz[members])
         if fitness < cfg.valve_min_fitness:
             continue  # dropped: its stolen points stay with their pipes
+        # Pipe points taken beyond its body along the flow axis (a steal radius longer than
+        # the body, on a narrow pipe) go back to their pipes.
         axis = transform[:3, 0] / np.linalg.norm(transform[:3, 0])
-        valve_type, port_side = _valve_type_from_ports(cloud_tree, transform[:3, 3], axis,
-                                                       diameter)
-        # The registered model (with its third port where the pipe leaves) says where the
-        # valve is: the points on it join (its body's flanks often fall outside the steal
-        # radius or sit under the pipe label); pipe points taken beyond its body along the flow
-        # axis (a steal radius longer than the body, on a narrow pipe) go back to their pipes.
         body = np.abs((xyz[stolen] - transform[:3, 3]) @ axis) <= VALVE_HALF_LENGTH * diameter
-        points = np.union1d(np.union1d(members, stolen[body]), _on_model(
-            xyz, from_centre, transform, valve_type, port_side, diameter, cfg))
-        vid = len(pipes) + len(valves)
-        instances[points] = vid
-        instance_class[vid] = VALVE
-        # The model's origin is the valve centre on the pipe axis; the mean of the points
-        # (the seed's centre) sits on the visible top instead.
-        valves.append(Valve3D(transform[:3, 3].copy(), axis, valve_type, fitness, rmse, points,
-                              vid, diameter))
-    def instance_runs() -> tuple[list[PipeRun3D], list[np.ndarray], list[np.ndarray]]:
-        # Runs, elbows and tees of the pipe instances as the valves have left them.
-        runs, elbows, tees = [], [], []
-        for k in range(len(pipes)):
-            members = np.flatnonzero(instances == k)
-            if len(members) < cfg.min_pipe_points:
-                continue
-            r, e, t = pipe_runs(xyz, members, k, cfg, fitted[k])
-            if not r:
-                # Too short a piece for a skeleton chain (a pipe cut by matching gaps): its
-                # principal axis, for the union to join to the rest of its pipe.
-                r = [_principal_run(xyz[members], k, cfg, fitted[k])]
-            if fitted[k] is not None:
-                r = _check_runs(r, fitted[k], xyz[members], k, cfg)
-                if len(r) == 1:
-                    e, t = [], []  # one straight pipe: its skeleton's bends and forks were noise
-            runs += r
-            elbows += e
-            tees += t
-        # Lengthened runs of one sparse pipe (crumbs between its pieces) may now meet: unite
-        # again. Pieces shorter than a pipe run may be (the segmentation's bound) left after
-        # the union are skeleton loops and spurs at elbows and junctions.
-        runs = unite_runs(_lengthened(unite_runs(runs, cfg), [xyz[m] for m in crumbs], cfg), cfg)
-        return [r for r in runs if r.length_m >= cfg.min_length_diameters * r.diameter_m], \
-            elbows, tees
-
-    runs, elbows, tees = instance_runs()
+        valves.append(_new_valve(xyz, from_centre, (transform, fitness, rmse), diameter,
+                                 np.union1d(members, stolen[body]), cloud_tree, instances,
+                                 instance_class, cfg))
+    crumb_xyz = [xyz[m] for m in crumbs]
+    runs, elbows, tees = _instance_runs(xyz, instances, fitted, crumb_xyz, cfg)
     # A valve sits on a pipe: one registered off every run's axis is clutter by a pipe (a
     # rock), one on a pipe the cloud shows plain there is a stretch of its top; their points
     # go back to their pipes, which are drawn again with them. Then the valves the
@@ -940,9 +960,7 @@ def extract(
             del instance_class[valve.instance]
         valves = list(itertools.compress(valves, on_pipe))
         if not all(on_pipe):
-            runs, elbows, tees = instance_runs()
-        if cloud_tree is None:
-            cloud_tree = cKDTree(labelled[downsample(labelled, cfg.grow_radius_m / 2.0)])
+            runs, elbows, tees = _instance_runs(xyz, instances, fitted, crumb_xyz, cfg)
         valves += _bulge_valves(xyz, runs, valves, instances, instance_class, cloud_tree, cfg)
     for valve in valves:
         refine_valve(valve, runs, cloud_tree, cfg)
@@ -958,13 +976,9 @@ def extract(
     tees = _merge_points([_on_axes(t, runs, cfg, cos_parallel) for t in tees], cfg.grow_radius_m)
     # Runs meeting at a valve meet there at no fitting (a valve labelled pipe makes a skeleton
     # junction or bend).
-    def off_valves(point: np.ndarray) -> bool:
-        return all(np.linalg.norm(point - v.centre) > VALVE_HALF_LENGTH * v.diameter_m
-                   for v in valves)
-
-    tees = [t for t in tees if off_valves(t)]
+    tees = [t for t in tees if _off_valves(t, valves)]
     elbows = [e for e in (_on_axes(e, runs, cfg, cos_parallel) for e in elbows)
-              if _branches(e, runs, cfg, cos_parallel) and off_valves(e)
+              if _branches(e, runs, cfg, cos_parallel) and _off_valves(e, valves)
               and all(np.linalg.norm(e - t) > cfg.union_distance_m for t in tees)]
     # A valve's body is no pipe (one diameter either side of its centre); a tee's socket is,
     # up to the centre, as the fittings are in seed 000's labels.
@@ -974,11 +988,13 @@ def extract(
     # The pipe's points there: pipe labels the valves did not take (with the clusters too
     # small for instances: a far pipe's points are sparse).
     valve_taken = np.isin(instances, [v.instance for v in valves])
-    pipe_ends = _classify_ends(runs, valves, [xyz[v.points] for v in valves], elbows, tees,
-                               xyz[(labels == PIPE) & ~valve_taken],
-                               cKDTree(xyz[downsample(xyz, cfg.grow_radius_m)]) if runs else None,
-                               cfg)
-    elbows += _corner_elbows(runs, pipe_ends, elbows + tees + [v.centre for v in valves], cfg)
+    _classify_ends(runs, valves, [xyz[v.points] for v in valves], elbows, tees,
+                   xyz[(labels == PIPE) & ~valve_taken],
+                   cKDTree(xyz[downsample(xyz, cfg.grow_radius_m)]) if runs else None, cfg)
+    elbows += _corner_elbows(runs, elbows + tees + [v.centre for v in valves], cfg)
+    # The real pipe ends: those the corner elbows left free.
+    pipe_ends = [(run.p1 if k else run.p0).copy() for run in runs for k in (0, 1)
+                 if run.ends[k] == "end"]
     return Extraction(runs, valves, elbows, tees, pipe_ends, instances, instance_class)
 
 
@@ -1145,15 +1161,8 @@ def _bulge_valves(xyz: np.ndarray, runs: list[PipeRun3D], valves: list[Valve3D],
                 xyz[near], -centre / np.linalg.norm(centre), d, cfg, xyz[body])
             if fitness < cfg.valve_min_fitness or np.linalg.norm(transform[:3, 3] - centre) > d:
                 continue
-            axis = transform[:3, 0] / np.linalg.norm(transform[:3, 0])
-            valve_type, port_side = _valve_type_from_ports(tree, transform[:3, 3], axis, d)
-            points = np.union1d(body, _on_model(xyz, from_centre, transform, valve_type,
-                                                port_side, d, cfg))
-            vid = max(instance_class) + 1
-            instances[points] = vid
-            instance_class[vid] = VALVE
-            new.append(Valve3D(transform[:3, 3].copy(), axis, valve_type, fitness, rmse, points,
-                               vid, d))
+            new.append(_new_valve(xyz, from_centre, (transform, fitness, rmse), d, body, tree,
+                                  instances, instance_class, cfg))
     return new
 
 
