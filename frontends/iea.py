@@ -41,6 +41,7 @@ Steps (defaults from the authors' public code, see ``StereoConfig``):
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -164,6 +165,20 @@ def threshold_voxel(diameter: float, cfg: StereoConfig) -> float:
     return cfg.valve_icp_threshold_m * max(1.0, diameter / REFERENCE_DIAMETER_M) / 3.0
 
 
+@contextlib.contextmanager
+def _one_open3d_thread(o3d):
+    """open3d's CPU work runs on TBB threads (``OMP_NUM_THREADS`` does not limit them), whose
+    partial sums are added in a varying order: ICP's result then differs in its last bits
+    from one call to the next, and a valve near a decision threshold flips between runs. One
+    thread for the call makes it reproducible; the setting is restored after it."""
+    threads = o3d.utility.get_max_threads()
+    o3d.utility.set_max_threads(1)
+    try:
+        yield
+    finally:
+        o3d.utility.set_max_threads(threads)
+
+
 def register_valve(
     points: np.ndarray, up: np.ndarray, diameter: float, cfg: StereoConfig,
     labelled: np.ndarray | None = None,
@@ -210,11 +225,12 @@ def register_valve(
         source = o3d.geometry.PointCloud(  # half the model: the same fit at half the cost
             o3d.utility.Vector3dVector(load_valve_model(valve_type)[::2] * diameter)
         )
-        result = o3d.pipelines.registration.registration_icp(
-            source, target, threshold, transform,
-            o3d.pipelines.registration.TransformationEstimationPointToPoint(),
-            o3d.pipelines.registration.ICPConvergenceCriteria(max_iteration=40),
-        )
+        with _one_open3d_thread(o3d):
+            result = o3d.pipelines.registration.registration_icp(
+                source, target, threshold, transform,
+                o3d.pipelines.registration.TransformationEstimationPointToPoint(),
+                o3d.pipelines.registration.ICPConvergenceCriteria(max_iteration=40),
+            )
         # Two-sided fitness: the model must explain the valve-labelled points as well as they
         # the model, or any blob larger than a valve (a rock by a pipe) would score high.
         moved = np.asarray(source.transform(result.transformation).points)

@@ -164,6 +164,22 @@ def test_valve_registration_recovers_type_and_axis(valve_type):
     assert abs(transform[:3, 0] @ axis) > np.cos(np.radians(10))
 
 
+def test_valve_registration_is_reproducible():
+    """open3d's threaded ICP sums in a varying order: the same valve must register to the
+    same bits every time (a valve near a threshold otherwise flips from run to run)."""
+    rng = np.random.default_rng(6)
+    axis = np.array([np.cos(0.7), np.sin(0.7), 0.0])
+    up = np.array([0.0, 0.0, -1.0])
+    rotation = np.column_stack([axis, np.cross(up, axis), up])
+    points = load_valve_model("2way") * 0.1 @ rotation.T + [0.1, 0.2, 1.4]
+    points += rng.normal(scale=0.004, size=points.shape)
+    results = set()
+    for _ in range(40):
+        _, transform, _, rmse = register_valve(points, up, 0.1, CFG)
+        results.add(transform.tobytes() + np.float64(rmse).tobytes())
+    assert len(results) == 1
+
+
 def test_valve_on_pipe_segmented_and_extracted():
     cloud, (axis_point, direction) = _downward_scene(np.random.default_rng(7), valve="2way",
                                                      rocks=6)
