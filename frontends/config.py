@@ -176,6 +176,23 @@ class StereoConfig(BaseModel):
     axis_sample_spacing_m: float = Field(
         0.05, gt=0.0, description="spacing of the axis samples of a PipeObservation, m"
     )
+    # Valve bodies the segmentation missed or made up (this project's, not in seed 000).
+    bulge_min_flank_ratio: float = Field(
+        0.08, gt=0.0,
+        description="a run's stretch is a valve body the segmentation missed when its points on "
+        "the body's flanks (both sides) are at least this fraction of those on the pipe's top "
+        "(and four times the run's typical fraction), ratio",
+    )
+    bulge_min_top_points: int = Field(
+        15, ge=1,
+        description="points on the pipe's top over a body's length (two diameters) for a "
+        "stretch to be searched for a missed valve body, points",
+    )
+    plain_pipe_min_top_points: int = Field(
+        50, ge=1,
+        description="a registered valve with a body flank empty of points is dropped when the "
+        "pipe's top there (a body's length) holds at least this many points, points",
+    )
 
 
 class SonarConfig(BaseModel):

@@ -45,6 +45,7 @@ import contextlib
 import itertools
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 from scipy import ndimage
@@ -68,6 +69,20 @@ from frontends.valve_models import VALVE_TYPES, load_valve_model, valve_model_po
 
 REFERENCE_DIAMETER_M = 0.06  # pipe diameter the seed's 0.015 m ICP threshold was set for
 VALVE_HALF_LENGTH = 1.0  # a valve body's reach along its flow axis, in pipe diameters (models)
+# A valve body across a run, in pipe diameters: the models' body is 1.5 diameters wide, a
+# pipe's silhouette one. The pipe's top is the points within TOP_HALF_WIDTH of its axis (its
+# flanks fall away towards half a diameter); a body's flanks are the points between
+# FLANK_INNER (past a pipe's flank and its noise) and BODY_HALF_WIDTH (the body's 0.75 and
+# a margin) out, FLANK_MIN_HEIGHT above the axis (the seabed beside a pipe lies below it).
+TOP_HALF_WIDTH = 0.4
+FLANK_INNER = 0.58
+BODY_HALF_WIDTH = 0.8
+FLANK_MIN_HEIGHT = 0.15
+# The cloud's profile across a run (``_raised_profile``): strips a twelfth of the run's
+# diameter wide (a 6 cm pipe's 5 mm: finer than its edge noise gains nothing, coarser blurs
+# the edges), 1.5 diameters either side of the axis (a body's width and the seabed beside it).
+PROFILE_STRIPS_PER_DIAMETER = 12
+PROFILE_HALF_SPAN = 1.5
 
 
 @dataclass
@@ -572,15 +587,25 @@ def _near_runs(centre: np.ndarray, runs: list[PipeRun3D], radius: float) -> list
     return out
 
 
+def _foot_on_axis(run: PipeRun3D, point: np.ndarray, margin: float,
+                  reach: float | None = None) -> float | None:
+    """Position along ``run`` (from end 0) of the foot of ``point`` on its axis line when the
+    point lies within ``reach`` (default: the run's diameter) of the line and the foot more
+    than ``margin`` inside both ends (a negative margin: up to that far past them); else
+    None."""
+    t = (point - run.p0) @ run.direction
+    off = np.linalg.norm(run.p0 + t * run.direction - point)
+    reach = run.diameter_m if reach is None else reach
+    return t if off < reach and margin < t < run.length_m - margin else None
+
+
 def _on_a_pipe(valve: Valve3D, runs: list[PipeRun3D], cfg: StereoConfig) -> bool:
     """Whether the valve's centre lies on some run's axis line (within one diameter)
     and by its extent (past an end by up to two diameters, or the steal radius and one: the run
     stops at the valve body, and short of the pipe points the valve took)."""
     for run in runs:
-        t = (valve.centre - run.p0) @ run.direction
-        off = np.linalg.norm(run.p0 + t * run.direction - valve.centre)
         reach = max(2.0, 1.0 + cfg.steal_radius_m / run.diameter_m) * run.diameter_m
-        if off < run.diameter_m and -reach < t < run.length_m + reach:
+        if _foot_on_axis(run, valve.centre, -reach) is not None:
             return True
     return False
 
@@ -691,12 +716,9 @@ def _side_contacts(runs: list[PipeRun3D], cfg: StereoConfig,
         if abs(a.direction @ b.direction) >= cos_parallel:
             continue
         for end in (b.p0, b.p1):
-            t = (end - a.p0) @ a.direction
-            if not a.diameter_m < t < a.length_m - a.diameter_m:
-                continue
-            foot = a.p0 + t * a.direction
-            if np.linalg.norm(end - foot) < cfg.union_distance_m + a.diameter_m / 2:
-                contacts.append(foot)
+            t = _foot_on_axis(a, end, a.diameter_m, cfg.union_distance_m + a.diameter_m / 2)
+            if t is not None:
+                contacts.append(a.p0 + t * a.direction)
     return contacts
 
 
@@ -708,15 +730,13 @@ def _cut_at_joints(runs: list[PipeRun3D], joints: list[tuple[np.ndarray, float]]
     for centre, half_diameters in joints:
         cut = []
         for run in runs:
-            t = (centre - run.p0) @ run.direction
-            off = np.linalg.norm(run.p0 + t * run.direction - centre)
-            end = run.diameter_m
-            if off > run.diameter_m or not (end < t < run.length_m - end):
+            t = _foot_on_axis(run, centre, run.diameter_m)
+            if t is None:
                 cut.append(run)
                 continue
             half = half_diameters * run.diameter_m
             for a, b in ((0.0, t - half), (t + half, run.length_m)):
-                if b - a > end:
+                if b - a > run.diameter_m:
                     cut.append(PipeRun3D(run.p0 + a * run.direction, run.p0 + b * run.direction,
                                          run.diameter_m, run.instance))
         runs = cut
@@ -969,7 +989,7 @@ def extract(
     # go back to their pipes, which are drawn again with them. Then the valves the
     # segmentation missed.
     if runs:
-        on_pipe = [_on_a_pipe(v, runs, cfg) and not _no_body(v, runs, xyz) for v in valves]
+        on_pipe = [_on_a_pipe(v, runs, cfg) and not _no_body(v, runs, xyz, cfg) for v in valves]
         for valve in itertools.compress(valves, [not on for on in on_pipe]):
             taken = valve.points[instances[valve.points] == valve.instance]
             instances[taken] = pipe_instances[taken]
@@ -1024,26 +1044,29 @@ def _run_basis(run: PipeRun3D) -> tuple[np.ndarray, np.ndarray]:
     return across, -up if up @ middle > 0.0 else up
 
 
-def _run_frame(run: PipeRun3D, xyz: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Points in a run's frame: (along the axis from end 0, across, up: :func:`_run_basis`)."""
-    across, up = _run_basis(run)
+def _run_frame(run: PipeRun3D, xyz: np.ndarray,
+               basis: tuple[np.ndarray, np.ndarray] | None = None
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Points in a run's frame: (along the axis from end 0, across, up), ``basis`` the run's
+    (across, up) when the caller has it (default: :func:`_run_basis`)."""
+    across, up = _run_basis(run) if basis is None else basis
     rel = xyz - run.p0
     return rel @ run.direction, rel @ across, rel @ up
 
 
-def raised_profile(run: PipeRun3D, t: np.ndarray, lat: np.ndarray, h: np.ndarray,
-                   bins_per_diameter: int = 12) -> tuple[float, float, float] | None:
+def _raised_profile(run: PipeRun3D, t: np.ndarray, lat: np.ndarray, h: np.ndarray
+                    ) -> tuple[float, float, float] | None:
     """The pipe under ``run`` measured on the cloud itself, whatever its labels, from points
     in the run's frame (:func:`_run_frame`): (width, offset of its middle across the axis,
     height of its axis), from the median height of the points over the run in strips across
-    it (1.5 of the run's diameter either side): the pipe is the strips raised above half-way
-    from the seabed to the pipe's top (a circle on the seabed is its full diameter wide at its
-    axis' height). None without a raised strip."""
+    it (``PROFILE_HALF_SPAN`` of the run's diameter either side): the pipe is the strips
+    raised above half-way from the seabed to the pipe's top (a circle on the seabed is its full
+    diameter wide at its axis' height). None without a raised strip."""
     d = run.diameter_m
-    on = (t > 0.0) & (t < run.length_m) & (np.abs(lat) < 1.5 * d)
-    width = d / bins_per_diameter
-    strip = np.floor((lat[on] + 1.5 * d) / width).astype(int)
-    strips = 3 * bins_per_diameter
+    on = (t > 0.0) & (t < run.length_m) & (np.abs(lat) < PROFILE_HALF_SPAN * d)
+    width = d / PROFILE_STRIPS_PER_DIAMETER
+    strip = np.floor((lat[on] + PROFILE_HALF_SPAN * d) / width).astype(int)
+    strips = int(2 * PROFILE_HALF_SPAN * PROFILE_STRIPS_PER_DIAMETER)
     valid = (strip >= 0) & (strip < strips)
     strip, heights = strip[valid], h[on][valid]
     counts = np.bincount(strip, minlength=strips)
@@ -1061,90 +1084,104 @@ def raised_profile(run: PipeRun3D, t: np.ndarray, lat: np.ndarray, h: np.ndarray
     pipe = labels == labels[int(np.nanargmax(median))]
     if pipe.sum() < 3:
         return None
-    middle = (np.flatnonzero(pipe).mean() + 0.5) * width - 1.5 * d
+    middle = (np.flatnonzero(pipe).mean() + 0.5) * width - PROFILE_HALF_SPAN * d
     # The two edge strips straddle the silhouette (each about half pipe): one strip less.
     across = (pipe.sum() - 1.0) * width
     return across, middle, top - 0.5 * across
 
 
-def _body_bands(run: PipeRun3D, xyz: np.ndarray):
+class _BodyBands(NamedTuple):
+    """The cloud around a run in the frame of the pipe as the cloud shows it
+    (:func:`_body_bands`)."""
+
+    diameter: float  # the pipe's as the cloud shows it
+    middle: float  # its axis from the run's: across
+    axis_height: float  # and up
+    basis: tuple[np.ndarray, np.ndarray]  # the run's (across, up): :func:`_run_basis`
+    along: np.ndarray  # position along the run of each point near it
+    top: np.ndarray  # masks of those points: on the pipe's top
+    left: np.ndarray  # on a valve body's flank left of the axis
+    right: np.ndarray  # and right of it
+
+
+def _body_bands(run: PipeRun3D, xyz: np.ndarray) -> _BodyBands | None:
     """The cloud around ``run`` in the frame of the pipe as the cloud shows it
-    (:func:`raised_profile`): (diameter, axis offset across and up, positions along, and the
-    masks of the points on the pipe's top (within 0.4 of a diameter of the axis) and on a
-    valve body's flanks left and right of it: 0.58-0.8 of a diameter out, above the axis (a
-    body is 1.5 diameters wide; a pipe's flanks stop at half a diameter and the seabed beside
-    it lies below the axis)); None where no pipe stands out."""
-    across, up = _run_basis(run)
-    rel = xyz - run.p0
-    t, lat = rel @ run.direction, rel @ across
+    (:func:`_raised_profile`), with the masks of the points on the pipe's top and on a valve
+    body's flanks left and right of it (``TOP_HALF_WIDTH``, ``FLANK_INNER`` to
+    ``BODY_HALF_WIDTH`` out, ``FLANK_MIN_HEIGHT`` up); None where no pipe stands out."""
+    basis = _run_basis(run)
+    t, lat, h = _run_frame(run, xyz, basis)
     # Nothing farther counts (the profile's widest reading is three diameters; its flank bands
     # reach 0.8 of that past an offset of up to 1.5 diameters): the rest is seabed.
     d = run.diameter_m
     near = (np.abs(lat) < 4.0 * d) & (t > -1.5 * d) & (t < run.length_m + 1.5 * d)
-    t, lat, h = t[near], lat[near], rel[near] @ up
-    profile = raised_profile(run, t, lat, h)
+    t, lat, h = t[near], lat[near], h[near]
+    profile = _raised_profile(run, t, lat, h)
     if profile is None:
         return None
     d, middle, axis_height = profile
     lat, h = lat - middle, h - axis_height
-    flank = (np.abs(lat) > 0.58 * d) & (np.abs(lat) < 0.8 * d) & (h > 0.15 * d)
-    return d, (middle, axis_height), t, (np.abs(lat) < 0.4 * d, flank & (lat < 0),
-                                         flank & (lat > 0))
+    flank = ((np.abs(lat) > FLANK_INNER * d) & (np.abs(lat) < BODY_HALF_WIDTH * d)
+             & (h > FLANK_MIN_HEIGHT * d))
+    return _BodyBands(d, middle, axis_height, basis, t, np.abs(lat) < TOP_HALF_WIDTH * d,
+                      flank & (lat < 0), flank & (lat > 0))
 
 
-def body_bulges(run: PipeRun3D, xyz: np.ndarray, min_ratio: float = 0.08,
-                min_core: int = 15) -> list[tuple[float, np.ndarray, float]]:
+def _body_bulges(run: PipeRun3D, xyz: np.ndarray, cfg: StereoConfig
+                 ) -> list[tuple[float, np.ndarray, float]]:
     """(position along ``run`` from end 0, point on the axis, pipe diameter) where a valve
     body may sit: a stretch two diameters long (a body's length) with points (any label) on
-    the body's flanks (:func:`_body_bands`) on both sides of the axis, at least ``min_ratio``
-    of the points on the pipe's top there and four times the run's typical ratio (a pipe
-    whose diameter is read too small shows its own flanks all along it). The diameter and
-    axis are the pipe's as the cloud shows it: a segmentation's shell wider than the pipe
-    hides the body."""
+    the body's flanks (:func:`_body_bands`) on both sides of the axis, at least
+    ``cfg.bulge_min_flank_ratio`` of the points on the pipe's top there (of which at least
+    ``cfg.bulge_min_top_points``) and four times the run's typical ratio (a pipe whose
+    diameter is read too small shows its own flanks all along it). The diameter and axis are
+    the pipe's as the cloud shows it: a segmentation's shell wider than the pipe hides the
+    body."""
     bands = _body_bands(run, xyz)
     if bands is None:
         return []
-    d, (middle, axis_height), t, masks = bands
+    d = bands.diameter
     step = 0.5 * d
     edges = np.arange(-step, run.length_m + 2 * step, step)
     bins = len(edges) - 1
-    inside = (t > -step) & (t < run.length_m + step)
-    k = np.clip(np.searchsorted(edges, t[inside]) - 1, 0, bins - 1)
+    inside = (bands.along > -step) & (bands.along < run.length_m + step)
+    k = np.clip(np.searchsorted(edges, bands.along[inside]) - 1, 0, bins - 1)
     window = np.ones(4)  # two diameters
     core, left, right = (np.convolve(np.bincount(k[m[inside]], minlength=bins), window, "same")
-                         for m in masks)
+                         for m in (bands.top, bands.left, bands.right))
     score = np.minimum(left, right) / np.maximum(core, 1.0)
-    seen = core >= min_core
+    seen = core >= cfg.bulge_min_top_points
     typical = np.median(score[seen]) if seen.any() else 0.0
-    labels, count = ndimage.label((score >= max(min_ratio, 4.0 * typical)) & seen)
+    labels, count = ndimage.label((score >= max(cfg.bulge_min_flank_ratio, 4.0 * typical))
+                                  & seen)
     found = []
-    across, up = _run_basis(run)
+    across, up = bands.basis
     for j in range(1, count + 1):
         members = np.flatnonzero(labels == j)
         along = float(edges[members[np.argmax(score[members])]] + step)
-        point = run.p0 + along * run.direction + middle * across + axis_height * up
+        point = (run.p0 + along * run.direction + bands.middle * across
+                 + bands.axis_height * up)
         found.append((along, point, d))
     return found
 
 
-def _no_body(valve: Valve3D, runs: list[PipeRun3D], xyz: np.ndarray, min_core: int = 50
+def _no_body(valve: Valve3D, runs: list[PipeRun3D], xyz: np.ndarray, cfg: StereoConfig
              ) -> bool:
     """Whether the cloud shows a plain pipe where a valve was registered: a run goes through
     it (two diameters past it either way) and one of a valve body's two flanks
-    (:func:`_body_bands`) holds not one point within a body's length of it, over ``min_core``
-    points on the pipe's top there (the segmentation called a stretch of pipe top valve, and the
-    models, whose body top is a pipe's, registered on it)."""
+    (:func:`_body_bands`) holds not one point within a body's length of it, with at least
+    ``cfg.plain_pipe_min_top_points`` points on the pipe's top there (the segmentation called a
+    stretch of pipe top valve, and the models, whose body top is a pipe's, registered on it)."""
     for run in runs:
-        t = (valve.centre - run.p0) @ run.direction
-        if (np.linalg.norm(run.p0 + t * run.direction - valve.centre) > run.diameter_m
-                or not 2.0 * run.diameter_m < t < run.length_m - 2.0 * run.diameter_m):
+        t = _foot_on_axis(run, valve.centre, 2.0 * run.diameter_m)
+        if t is None:
             continue
         bands = _body_bands(run, xyz)
         if bands is None:
             continue
-        d, _, along, (top, left, right) = bands
-        at = np.abs(along - t) < VALVE_HALF_LENGTH * d
-        if np.sum(top & at) >= min_core and not ((left & at).any() and (right & at).any()):
+        at = np.abs(bands.along - t) < VALVE_HALF_LENGTH * bands.diameter
+        if (np.sum(bands.top & at) >= cfg.plain_pipe_min_top_points
+                and not ((bands.left & at).any() and (bands.right & at).any())):
             return True
     return False
 
@@ -1153,14 +1190,14 @@ def _bulge_valves(xyz: np.ndarray, runs: list[PipeRun3D], valves: list[Valve3D],
                   instances: np.ndarray, instance_class: dict[int, int], tree: cKDTree,
                   cfg: StereoConfig) -> list[Valve3D]:
     """Valves the segmentation missed (labelled pipe or background; the run goes through
-    them): at each body bulge of a run (:func:`body_bulges`) away from its ends and from other
+    them): at each body bulge of a run (:func:`_body_bulges`) away from its ends and from other
     runs' ends (end caps and fittings' sockets are wider than the pipe too) and from the valves
     found, the valve models registered to the points there as to a labelled valve (the bulge's
     points for the labelled ones, the same fitness bar, its centre within a diameter of the
     bulge's). Each one's points (on its registered model) become its instance (in place)."""
     new: list[Valve3D] = []
     for run in runs:
-        for along, centre, d in body_bulges(run, xyz):
+        for along, centre, d in _body_bulges(run, xyz, cfg):
             if not 2.0 * d < along < run.length_m - 2.0 * d or any(
                     min(np.linalg.norm(centre - o.p0), np.linalg.norm(centre - o.p1)) < 2.0 * d
                     for o in runs if o is not run) or any(
@@ -1169,7 +1206,8 @@ def _bulge_valves(xyz: np.ndarray, runs: list[PipeRun3D], valves: list[Valve3D],
             from_centre = np.linalg.norm(xyz - centre, axis=1)
             near = np.flatnonzero(from_centre < max(cfg.steal_radius_m, d))
             t, lat, h = _run_frame(run, xyz[near])
-            body = near[(np.abs(t - along) < VALVE_HALF_LENGTH * d) & (np.abs(lat) < 0.8 * d)
+            body = near[(np.abs(t - along) < VALVE_HALF_LENGTH * d)
+                        & (np.abs(lat) < BODY_HALF_WIDTH * d)
                         & (h > -0.1 * d)]
             if len(body) < cfg.min_valve_points:
                 continue

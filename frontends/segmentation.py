@@ -196,15 +196,23 @@ class _CylinderFitter:
         self.range_m = np.sqrt(self.norm2)
 
     def subset(self, idx: np.ndarray) -> _CylinderFitter:
-        """A fitter of the points ``idx`` alone (its per-point noise sliced from this one's
-        rather than computed again: refine takes a subset each call)."""
+        """A fitter of the points ``idx`` alone: every per-point attribute (an array with a row
+        a point, or a tuple of them) sliced from this one's rather than computed again (refine
+        takes a subset each call), every other attribute shared."""
         if np.asarray(idx).dtype == bool:
             idx = np.flatnonzero(idx)  # one pass over the mask, not one an array
+        n = len(self.xyz)
+
+        def per_point(value):
+            return isinstance(value, np.ndarray) and value.ndim > 0 and len(value) == n
+
         sub = object.__new__(_CylinderFitter)
-        sub.cfg, sub.r_min, sub.r_max = self.cfg, self.r_min, self.r_max
-        for name in ("xyz", "normals", "salient", "xyz64", "tol", "widest", "norm2", "range_m"):
-            setattr(sub, name, getattr(self, name)[idx])
-        sub.noise2 = (self.noise2[0][idx], self.noise2[1][idx])
+        for name, value in vars(self).items():
+            if per_point(value):
+                value = value[idx]
+            elif isinstance(value, tuple) and value and all(map(per_point, value)):
+                value = tuple(v[idx] for v in value)
+            setattr(sub, name, value)
         return sub
 
     def shell(self, point, direction, radius, thin_flanks: bool = True

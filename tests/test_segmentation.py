@@ -31,10 +31,18 @@ def test_fitter_subset_matches_a_fresh_fitter():
     for idx in (mask, np.flatnonzero(mask)):
         sub = fitter.subset(idx)
         fresh = _CylinderFitter(xyz[mask], normals[mask], salient[mask], CFG)
-        for name in ("xyz", "xyz64", "normals", "salient", "tol", "widest", "norm2", "range_m"):
-            assert np.array_equal(getattr(sub, name), getattr(fresh, name)), name
-        assert np.array_equal(sub.noise2[0], fresh.noise2[0])
-        assert np.array_equal(sub.noise2[1], fresh.noise2[1])
+        # Every attribute, whatever ``__init__`` computes: one the subset missed or shared
+        # where it should have sliced it fails here.
+        assert vars(sub).keys() == vars(fresh).keys()
+        for name, want in vars(fresh).items():
+            got = getattr(sub, name)
+            if isinstance(want, tuple):
+                assert len(got) == len(want), name
+                assert all(np.array_equal(g, w) for g, w in zip(got, want, strict=True)), name
+            elif isinstance(want, np.ndarray):
+                assert got.dtype == want.dtype and np.array_equal(got, want), name
+            else:
+                assert got == want, name
     # The same cylinder fits either way.
     members = np.flatnonzero(np.abs(xyz[mask][:, 1]) < 0.04)
     a, b = sub.refine(members), fresh.refine(members)

@@ -329,11 +329,7 @@ def test_iea_finds_a_valve_the_labels_missed(valve):
     to the body's width there, so the IEA registers a valve on it and cuts the run; a plain
     pipe labelled the same way stays one run with no valve."""
     radius = 0.06
-    cloud, (axis_point, direction) = _downward_scene(np.random.default_rng(3), valve=valve,
-                                                     rocks=0, radius=radius)
-    rel = cloud.xyz - axis_point
-    off_axis = np.linalg.norm(rel - np.outer(rel @ direction, direction), axis=1)
-    labels = np.where(off_axis < 1.2 * radius, PIPE, 0).astype(np.uint8)
+    cloud, labels, axis_point = _valve_labelled_pipe(valve, radius=radius)
     extraction = extract(cloud.xyz, labels, CFG)
     if valve is None:
         assert not extraction.valves
@@ -345,21 +341,43 @@ def test_iea_finds_a_valve_the_labels_missed(valve):
     assert sorted(r.ends.count("valve") for r in extraction.runs) == [1, 1]
 
 
-def test_iea_drops_a_valve_label_on_a_plain_pipe():
-    """A stretch of a pipe's top labelled valve registers as one (the models' body top is a
-    pipe's) but the cloud shows no body beside it: no valve, one run through."""
-    radius = 0.03
-    cloud, (axis_point, direction) = _downward_scene(np.random.default_rng(5), rocks=0,
-                                                     radius=radius)
+def _valve_labelled_pipe(valve: str | None, radius: float = 0.06, seed: int = 3,
+                         valve_label_at: float | None = None):
+    """(cloud, labels, axis point) of a downward scene of one pipe (with a ``valve`` on it, if
+    any) whose points within 1.2 radii of the axis are labelled pipe, and those within a
+    radius along it of ``valve_label_at`` (m along the axis from the axis point, if given)
+    valve."""
+    cloud, (axis_point, direction) = _downward_scene(np.random.default_rng(seed), valve=valve,
+                                                     rocks=0, radius=radius)
     rel = cloud.xyz - axis_point
     along = rel @ direction
     off_axis = np.linalg.norm(rel - np.outer(along, direction), axis=1)
     labels = np.where(off_axis < 1.2 * radius, PIPE, 0).astype(np.uint8)
-    labels[(labels == PIPE) & (np.abs(along - 0.2) < radius)] = VALVE
+    if valve_label_at is not None:
+        labels[(labels == PIPE) & (np.abs(along - valve_label_at) < radius)] = VALVE
+    return cloud, labels, axis_point
+
+
+def test_iea_drops_a_valve_label_on_a_plain_pipe():
+    """A stretch of a pipe's top labelled valve registers as one (the models' body top is a
+    pipe's) but the cloud shows no body beside it: no valve, one run through."""
+    cloud, labels, _ = _valve_labelled_pipe(None, radius=0.03, seed=5, valve_label_at=0.2)
     extraction = extract(cloud.xyz, labels, CFG)
     assert not extraction.valves
     assert len(extraction.runs) == 1
     assert not (extraction.point_labels() == VALVE).any()
+
+
+def test_iea_valve_body_thresholds_are_the_configs():
+    """The body checks read their thresholds from the config: a flank ratio no stretch
+    reaches finds no missed valve; a plain-pipe test asking for more top points than the
+    cloud holds keeps the valve label on a plain pipe."""
+    cloud, labels, _ = _valve_labelled_pipe("2way")
+    strict = CFG.model_copy(update={"bulge_min_flank_ratio": 100.0})
+    assert not extract(cloud.xyz, labels, strict).valves
+    cloud, labels, _ = _valve_labelled_pipe(None, radius=0.03, seed=5, valve_label_at=0.2)
+    lenient = CFG.model_copy(update={"plain_pipe_min_top_points": 10**6})
+    assert len(extract(cloud.xyz, labels, lenient).valves) == 1
 
 
 def test_iea_elbow_between_two_instances():
