@@ -201,8 +201,11 @@ class SonarConfig(BaseModel):
     model_config = ConfigDict(extra="forbid", validate_assignment=True)
 
     enabled: bool = Field(True, description="run this frontend when its topic is present")
+    # Learned by default: in sonar-only SLAM it finds pipes in 0.82 of the pipe pings against
+    # the classical detector's 0.36 (seeds 11 and 4: ATE 0.065 / 0.110 m against 0.092 / 0.240
+    # m, DR 0.248 / 0.262 m), at about five times the CPU a ping.
     detector: Literal["classical", "learned"] = Field(
-        "classical",
+        "learned",
         description="classical: seed 004 (seabed band, threshold, outlier removal, RANSAC); "
         "learned: seed 001 (Wiener deconvolution, U-Net, skeleton, principal curve)",
     )

@@ -81,7 +81,9 @@ def synthetic_fan(
 
 
 def frontend() -> SonarFrontend:
-    return SonarFrontend(SonarConfig(pipe_diameter_m=DIAMETER_M), tilted_sonar())
+    return SonarFrontend(
+        SonarConfig(detector="classical", pipe_diameter_m=DIAMETER_M), tilted_sonar()
+    )
 
 
 # ---------------------------------------------------------------------------------- geometry
@@ -206,7 +208,7 @@ def test_classical_sees_a_real_end():
     # The shadow test is off: this pipe runs straight out under the sonar, so its shadow lies
     # beside it and its end cap's shadow, behind it in range, was erased with the pipe; the
     # end's kind is what is tested.
-    cfg = SonarConfig(pipe_diameter_m=DIAMETER_M, shadow_min_contrast=1.0)
+    cfg = SonarConfig(detector="classical", pipe_diameter_m=DIAMETER_M, shadow_min_contrast=1.0)
     observation = SonarFrontend(cfg, tilted_sonar()).detect(fan, 0, 255.0, altitude).observations[0]
     far = int(np.argmax(observation.axis_sensor[:, 0] - observation.axis_sensor[0, 0]).clip(0))
     ends = {0: observation.ends[0], len(observation.axis_sensor) - 1: observation.ends[1]}
@@ -239,7 +241,7 @@ def test_clutter_filling_a_strip_is_not_a_pipe():
 
 
 def test_projected_sonar_image_and_polar_image_inputs_agree():
-    cfg = SonarConfig(pipe_diameter_m=DIAMETER_M, image_range_m=(0.1, 10.0))
+    cfg = SonarConfig(detector="classical", pipe_diameter_m=DIAMETER_M, image_range_m=(0.1, 10.0))
     fan = synthetic_fan(4, 1.6, (np.array([4.0, 0.0]), np.array([0.9, 0.3]) / np.hypot(0.9, 0.3)))
     projected, scale_a = fan_from_message(fan_to_sonar_image(fan, 7), cfg)
     image = array_to_image(fan.intensity.astype(np.uint8), "mono8", 7, "sonar")
@@ -276,8 +278,8 @@ def test_detect_sonar_cli_json(tmp_path):
     plot = tmp_path / "sonar.png"
     result = CliRunner().invoke(
         app,
-        ["detect", "sonar", str(mission), "--index", "1", "--altitude", str(altitude), "--json",
-         "--plot", str(plot)],
+        ["detect", "sonar", str(mission), "--index", "1", "--altitude", str(altitude),
+         "--detector", "classical", "--json", "--plot", str(plot)],
     )
     assert result.exit_code == 0, result.output
     summary = json.loads(result.output)
