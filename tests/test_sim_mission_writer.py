@@ -12,25 +12,31 @@ from rosbags.rosbag2 import Writer
 from slam.mission import WRITE_ZSTD_LEVEL, MissionWriter, array_to_pointcloud2, zstd
 
 
-def test_a_failing_open_leaves_no_temporary_folder(tmp_path, monkeypatch):
-    def refuse(self):
-        raise OSError("disk full")
+def _raise(error: BaseException):
+    """A Writer method that fails with ``error``."""
 
-    monkeypatch.setattr(Writer, "open", refuse)
-    with pytest.raises(OSError, match="disk full"), MissionWriter(tmp_path / "m.mcap"):
+    def broken(self):
+        raise error
+
+    return broken
+
+
+@pytest.mark.parametrize(
+    "method, error",
+    [("open", OSError("disk full")), ("close", RuntimeError("close failed"))],
+)
+def test_a_failing_open_or_close_is_raised_and_leaves_nothing(tmp_path, monkeypatch, method, error):
+    monkeypatch.setattr(Writer, method, _raise(error))
+    with pytest.raises(type(error), match=str(error)), MissionWriter(tmp_path / "m.mcap"):
         pass
     assert list(tmp_path.iterdir()) == []
 
 
 def test_a_failing_abort_does_not_replace_the_blocks_exception(tmp_path, monkeypatch):
-    def broken_abort(self):
-        raise RuntimeError("abort failed")
-
-    def close_must_not_run(self):
-        raise AssertionError("a discarded file is aborted, not closed")
-
-    monkeypatch.setattr(Writer, "abort", broken_abort)
-    monkeypatch.setattr(Writer, "close", close_must_not_run)
+    monkeypatch.setattr(Writer, "abort", _raise(RuntimeError("abort failed")))
+    monkeypatch.setattr(
+        Writer, "close", _raise(AssertionError("a discarded file is aborted, not closed"))
+    )
     with (
         pytest.raises(KeyError, match="the block's own") as raised,
         MissionWriter(tmp_path / "m.mcap") as writer,
@@ -38,16 +44,6 @@ def test_a_failing_abort_does_not_replace_the_blocks_exception(tmp_path, monkeyp
         writer.add_topic("/x", "std_msgs/msg/String")
         raise KeyError("the block's own")
     assert any("abort failed" in note for note in raised.value.__notes__)
-    assert list(tmp_path.iterdir()) == []
-
-
-def test_a_failing_close_without_an_exception_is_raised(tmp_path, monkeypatch):
-    def broken_close(self):
-        raise RuntimeError("close failed")
-
-    monkeypatch.setattr(Writer, "close", broken_close)
-    with pytest.raises(RuntimeError, match="close failed"), MissionWriter(tmp_path / "m.mcap"):
-        pass
     assert list(tmp_path.iterdir()) == []
 
 
