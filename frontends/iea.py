@@ -181,11 +181,13 @@ def threshold_voxel(diameter: float, cfg: StereoConfig) -> float:
 
 
 @contextlib.contextmanager
-def _one_open3d_thread(o3d):
+def _one_open3d_thread():
     """open3d's CPU work runs on TBB threads (``OMP_NUM_THREADS`` does not limit them), whose
     partial sums are added in a varying order: ICP's result then differs in its last bits
     from one call to the next, and a valve near a decision threshold flips between runs. One
-    thread for the call makes it reproducible; the setting is restored after it."""
+    thread for the registration makes it reproducible; the setting is restored after it."""
+    import open3d as o3d
+
     threads = o3d.utility.get_max_threads()
     o3d.utility.set_max_threads(1)
     try:
@@ -236,24 +238,24 @@ def register_valve(
     starts = [max((s for s in starts if s[1] == t), key=lambda s: s[0]) for t in VALVE_TYPES]
     target = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
     best = ("2way", np.eye(4), 0.0, np.inf)
-    for _, valve_type, transform in starts:
-        source = o3d.geometry.PointCloud(  # half the model: the same fit at half the cost
-            o3d.utility.Vector3dVector(load_valve_model(valve_type)[::2] * diameter)
-        )
-        with _one_open3d_thread(o3d):
+    with _one_open3d_thread():
+        for _, valve_type, transform in starts:
+            source = o3d.geometry.PointCloud(  # half the model: the same fit at half the cost
+                o3d.utility.Vector3dVector(load_valve_model(valve_type)[::2] * diameter)
+            )
             result = o3d.pipelines.registration.registration_icp(
                 source, target, threshold, transform,
                 o3d.pipelines.registration.TransformationEstimationPointToPoint(),
                 o3d.pipelines.registration.ICPConvergenceCriteria(max_iteration=40),
             )
-        # Two-sided fitness: the model must explain the valve-labelled points as well as they
-        # the model, or any blob larger than a valve (a rock by a pipe) would score high.
-        moved = np.asarray(source.transform(result.transformation).points)
-        back, _ = cKDTree(moved).query(labelled, distance_upper_bound=threshold)
-        fitness = min(float(result.fitness), float(np.isfinite(back).mean()))
-        if fitness > best[2]:
-            best = (valve_type, np.asarray(result.transformation), fitness,
-                    float(result.inlier_rmse))
+            # Two-sided fitness: the model must explain the valve-labelled points as well as they
+            # the model, or any blob larger than a valve (a rock by a pipe) would score high.
+            moved = np.asarray(source.transform(result.transformation).points)
+            back, _ = cKDTree(moved).query(labelled, distance_upper_bound=threshold)
+            fitness = min(float(result.fitness), float(np.isfinite(back).mean()))
+            if fitness > best[2]:
+                best = (valve_type, np.asarray(result.transformation), fitness,
+                        float(result.inlier_rmse))
     return best
 
 
