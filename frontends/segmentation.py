@@ -682,6 +682,29 @@ def _fitting_of(points: np.ndarray, cyl: Cylinder, cfg: StereoConfig) -> bool:
     return near and not _tall(points, cyl, cfg)
 
 
+def _coaxial(a: Cylinder, b: Cylinder) -> bool:
+    """Whether two cylinders lie on one axis (parallel within 10 degrees, the axis of each
+    within the larger radius of the other's): one pipe cut in two, e.g. at a valve body."""
+    return _same_axis((a.point, a.direction, a.radius), (b.point, b.direction, b.radius))
+
+
+def _valve_pieces(pieces: list[np.ndarray], t: np.ndarray, gap_m: float) -> list[np.ndarray]:
+    """The ``pieces`` (index arrays) joined where their extents along a run (``t`` of every
+    point) overlap or come within ``gap_m``: a valve's body, stem and handle often come
+    apart in a stereo cloud (the stem is thin, the lever stands off the body), and are one
+    valve. Single pieces come back as they are."""
+    if len(pieces) < 2:
+        return pieces
+    spans = sorted(((t[p].min(), t[p].max(), p) for p in pieces), key=lambda s: s[0])
+    groups = [[spans[0]]]
+    for span in spans[1:]:
+        if span[0] <= max(s[1] for s in groups[-1]) + gap_m:
+            groups[-1].append(span)
+        else:
+            groups.append([span])
+    return [np.concatenate([s[2] for s in g]) if len(g) > 1 else g[0][2] for g in groups]
+
+
 def valve_regions(xyz: np.ndarray, labels: np.ndarray, cylinders: list[Cylinder],
                   cfg: StereoConfig) -> list[np.ndarray]:
     """Clusters (point indices) of the BACKGROUND points of ``labels`` that are valves on the
@@ -700,7 +723,8 @@ def valve_regions(xyz: np.ndarray, labels: np.ndarray, cylinders: list[Cylinder]
         height = (xyz - cyl.point) @ up
         attached = near_run & (height > cyl.radius + tol) & (dist < reach)
         candidates = np.flatnonzero(attached & free)
-        for region in _components(xyz, candidates, cfg.grow_radius_m, cfg.min_valve_points):
+        pieces = _components(xyz, candidates, cfg.grow_radius_m, cfg.min_valve_points)
+        for region in _valve_pieces(pieces, t, 2.0 * cyl.radius):
             # A valve sits on the pipe: its centre is over the axis. A rock beside the pipe
             # rising above it is off to one side.
             offset = xyz[region].mean(0) - cyl.point
@@ -708,7 +732,7 @@ def valve_regions(xyz: np.ndarray, labels: np.ndarray, cylinders: list[Cylinder]
             compact = np.ptp(xyz[region], axis=0).max() < cfg.max_valve_extent_m
             if lateral < cyl.radius and compact and _tall(xyz[region], cyl, cfg) and not any(
                     _fitting_of(xyz[region], other, cfg) for other in cylinders
-                    if other.radius > cyl.radius):
+                    if other.radius > cyl.radius and not _coaxial(cyl, other)):
                 regions.append(region)
                 free[region] = False
     return regions

@@ -1,12 +1,19 @@
 """Geometric segmentation internals (frontends.segmentation): the fitter's subsets, the
-hypotheses' support and the circle fit (seeded, synthetic)."""
+hypotheses' support, the circle fit and the valve regions (seeded, synthetic)."""
 
 from __future__ import annotations
 
 import numpy as np
 
 from frontends.config import StereoConfig
-from frontends.segmentation import _CylinderFitter, _fit_circle, estimate_normals
+from frontends.segmentation import (
+    Cylinder,
+    _CylinderFitter,
+    _fit_circle,
+    estimate_normals,
+    label_shells,
+    valve_regions,
+)
 
 CFG = StereoConfig()
 
@@ -80,3 +87,28 @@ def test_support_ranks_the_true_cylinder_first():
     agree = np.einsum("ij,ij->i", radial, sub.normals) > np.cos(
         np.radians(2.0 * CFG.max_normal_error_deg))
     assert support[0] == np.sum(in_shell & agree)
+
+
+def test_valve_body_and_lever_apart_are_one_valve():
+    """A closed valve seen from above with its thin stem lost: the body (1.5 pipe radii high,
+    below a valve's height) and the lever (a valve's height, but off to one side of the pipe,
+    across it) come apart in the cloud; together they are one valve on the pipe."""
+    r, depth = 0.05, 1.5
+    grid = np.arange(-0.5, 0.5, 0.008)
+    x, y = (a.ravel() for a in np.meshgrid(grid, grid))
+    z = np.full(len(x), depth + r)  # the seabed, the pipe lying on it along x
+    pipe = np.abs(y) < r
+    z[pipe] = depth - np.sqrt(r**2 - y[pipe] ** 2)
+    body = (np.abs(x) < 2 * r) & (np.abs(y) < 1.5 * r)
+    z[body] = depth - np.sqrt((1.5 * r) ** 2 - y[body] ** 2)
+    # The lever: a bar at 2.5 radii over the axis, from the valve's centre across the pipe.
+    lx, ly = (a.ravel() for a in np.meshgrid(np.arange(-0.2 * r, 0.2 * r, 0.004),
+                                             np.arange(0.3 * r, 2.1 * r, 0.004)))
+    lever = np.column_stack((lx, ly, np.full(len(lx), depth - 2.5 * r)))
+    cloud = np.concatenate([np.column_stack((x, y, z)), lever])
+    cyl = Cylinder(np.array([0.0, 0.0, depth]), np.array([1.0, 0.0, 0.0]), r, (-0.5, 0.5), 0.0)
+    labels = label_shells(cloud, [cyl], CFG)
+    regions = valve_regions(cloud, labels, [cyl], CFG)
+    assert len(regions) == 1
+    centre = cloud[regions[0]].mean(0)
+    assert abs(centre[0]) < r and len(regions[0]) > len(lever)
