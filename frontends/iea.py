@@ -7,9 +7,11 @@ Steps (defaults from the authors' public code, see ``StereoConfig``):
 2. every valve takes the pipe points within 0.1 m of its centre (its body often looks like a
    pipe);
 3. valve type and orientation: registration against the 2-way / 3-way valve models (scaled
-   to the widest pipe the valve touches) from 32 yaw starts (ICP threshold 0.015 m for a 6 cm
-   pipe, fitness >= 0.4); a valve that registers worse is dropped and its points go back to
-   their pipes, as do the points it took beyond its body along the pipe;
+   to the widest pipe the valve touches, as the larger of its cylinder's and its silhouette's
+   widths) from 32 yaw starts (ICP threshold 0.015 m for a 6 cm pipe, fitness >= 0.4), on the
+   cloud within the models' reach whatever its labels; a valve that registers worse is dropped
+   and its points go back to their pipes, as do the points it took beyond its body along the
+   pipe; a valve kept takes the points on its registered model short of the joined pipes;
 4. pipe skeletons: each pipe instance voxelised (0.008 m for a 6 cm pipe, coarser in
    proportion on wider ones) and flattened into its plane, closed (6x6) and opened (2x2),
    thinned; chains of >= 8 voxels between ends and junctions; junctions are connections
@@ -69,6 +71,12 @@ from frontends.valve_models import VALVE_TYPES, load_valve_model, valve_model_po
 
 REFERENCE_DIAMETER_M = 0.06  # pipe diameter the seed's 0.015 m ICP threshold was set for
 VALVE_HALF_LENGTH = 1.0  # a valve body's reach along its flow axis, in pipe diameters (models)
+# The valve models' body radius and a 3-way valve's port reach from the axis, in pipe
+# diameters (``sim.sensors.world_pipes._valve``); and the farthest model point from the
+# centroid of its points (the lever's tip and the body's ends: 1.6 diameters).
+BODY_RADIUS = 0.75
+PORT_REACH = 1.0
+MODEL_REACH = 1.6
 # A valve body across a run, in pipe diameters: the models' body is 1.5 diameters wide, a
 # pipe's silhouette one. The pipe's top is the points within TOP_HALF_WIDTH of its axis (its
 # flanks fall away towards half a diameter); a body's flanks are the points between
@@ -78,6 +86,8 @@ TOP_HALF_WIDTH = 0.4
 FLANK_INNER = 0.58
 BODY_HALF_WIDTH = 0.8
 FLANK_MIN_HEIGHT = 0.15
+# A stem and handle stand over a valve's axis higher than its body's top (0.75 diameters).
+STEM_MIN_HEIGHT = 0.9
 # The cloud's profile across a run (``_raised_profile``): strips a twelfth of the run's
 # diameter wide (a 6 cm pipe's 5 mm: finer than its edge noise gains nothing, coarser blurs
 # the edges), 1.5 diameters either side of the axis (a body's width and the seabed beside it).
@@ -198,11 +208,14 @@ def _one_open3d_thread():
 
 def register_valve(
     points: np.ndarray, up: np.ndarray, diameter: float, cfg: StereoConfig,
-    labelled: np.ndarray | None = None,
+    labelled: np.ndarray | None = None, support: np.ndarray | None = None,
 ) -> tuple[str, np.ndarray, float, float]:
     """Best (valve type, 4x4 sensor_T_model, fitness, rmse) of the models against ``points``;
     ``labelled`` (default: all of them) are the ones the segmentation called valve, which the
-    model must explain (pipe points taken near a valve run on past its ports).
+    model must explain (pipe points taken near a valve run on past its ports), and ``support``
+    (a mask of ``points``, default all) those that must explain the model (the seabed and
+    clutter the registration sees around a valve explain a model on a pipe's top as well as
+    a body).
 
     Every model, scaled to ``diameter``, starts at the points' centroid with its stem along
     ``up`` at each of the yaw steps; all starts are scored by their fraction of model points
@@ -212,7 +225,9 @@ def register_valve(
     import open3d as o3d
 
     labelled = points if labelled is None else labelled
-    points = points[downsample(points, threshold_voxel(diameter, cfg))]
+    keep = downsample(points, threshold_voxel(diameter, cfg))
+    support_tree = None if support is None else cKDTree(points[keep[support[keep]]])
+    points = points[keep]
     threshold = cfg.valve_icp_threshold_m * max(1.0, diameter / REFERENCE_DIAMETER_M)
     tree = cKDTree(points)
     centroid = points.mean(0)
@@ -252,7 +267,9 @@ def register_valve(
             # the model, or any blob larger than a valve (a rock by a pipe) would score high.
             moved = np.asarray(source.transform(result.transformation).points)
             back, _ = cKDTree(moved).query(labelled, distance_upper_bound=threshold)
-            fitness = min(float(result.fitness), float(np.isfinite(back).mean()))
+            forth = result.fitness if support_tree is None else np.isfinite(
+                support_tree.query(moved, distance_upper_bound=threshold)[0]).mean()
+            fitness = min(float(forth), float(np.isfinite(back).mean()))
             if fitness > best[2]:
                 best = (valve_type, np.asarray(result.transformation), fitness,
                         float(result.inlier_rmse))
@@ -262,6 +279,18 @@ def register_valve(
 # ------------------------------------------------------------------------------ pipe runs
 
 
+def _silhouette_radius(points: np.ndarray, direction: np.ndarray, cfg: StereoConfig) -> float:
+    """Half the visible width of a straight run's points across ``direction`` (square to the
+    sensor's ray), within the pipe radius range: a downward rig samples the image evenly, so
+    the points spread evenly across the silhouette (one diameter wide), whose 5-95 % span is
+    0.9 of the diameter."""
+    centroid = points.mean(0)
+    across = _cross(direction, centroid / np.linalg.norm(centroid))
+    across /= max(np.linalg.norm(across), 1e-12)
+    spread = np.percentile((points - centroid) @ across, [5.0, 95.0])
+    return float(np.clip((spread[1] - spread[0]) / 1.8, *cfg.pipe_radius_range_m))
+
+
 def _axis_of(points: np.ndarray, direction: np.ndarray, cfg: StereoConfig,
              radius: float | None = None):
     """Axis line (point, direction) and diameter of a straight run's points: a circle of the
@@ -269,15 +298,9 @@ def _axis_of(points: np.ndarray, direction: np.ndarray, cfg: StereoConfig,
     (the visible points lie on the top of the pipe, a narrow noisy arc: a free circle fit reads
     its radius 15 % off, the silhouette's width 4 %)."""
     centroid = points.mean(0)
-    r_min, r_max = cfg.pipe_radius_range_m
     ray = centroid / np.linalg.norm(centroid)
-    across = _cross(direction, ray)
-    across /= max(np.linalg.norm(across), 1e-12)
     if radius is None:
-        # A downward rig samples the image evenly, so the points spread evenly across the
-        # silhouette (one diameter wide): its 5-95 % span is 0.9 of the diameter.
-        spread = np.percentile((points - centroid) @ across, [5.0, 95.0])
-        radius = float(np.clip((spread[1] - spread[0]) / 1.8, r_min, r_max))
+        radius = _silhouette_radius(points, direction, cfg)
     if len(points) < 6:
         return centroid + (2.0 / np.pi) * radius * ray, direction, 2.0 * radius
     u, v = _basis(direction)
@@ -427,13 +450,21 @@ def _valve_type_from_ports(tree: cKDTree, centre: np.ndarray, axis: np.ndarray,
 def _on_model(xyz: np.ndarray, from_centre: np.ndarray, transform: np.ndarray, valve_type: str,
               port_side: float, diameter: float, cfg: StereoConfig) -> np.ndarray:
     """Indices of the points (within two diameters of the valve centre, ``from_centre`` their
-    distances) on the registered valve model ``transform`` (three registration voxels)."""
+    distances) on the registered valve model ``transform`` (three registration voxels), short of
+    the joined pipes: below the body's top, a point past the body's faces along the flow axis
+    or the 3-way port's end across it is on a pipe (the tolerance reaches a few centimetres
+    into the pipes, which their runs would then miss); only the stem and the lever, above the
+    body's top, reach out over them."""
     model = valve_model_points(valve_type, port_side) * diameter @ transform[:3, :3].T \
         + transform[:3, 3]
     near_centre = np.flatnonzero(from_centre < 2.0 * diameter)
     gap, _ = cKDTree(model).query(xyz[near_centre],
                                   distance_upper_bound=threshold_voxel(diameter, cfg) * 3.0)
-    return near_centre[np.isfinite(gap)]
+    on = near_centre[np.isfinite(gap)]
+    # The points in the valve frame (x flow axis, y across, z stem), in pipe diameters.
+    x, y, z = ((xyz[on] - transform[:3, 3]) @ transform[:3, :3] / diameter).T
+    body = (np.abs(x) <= VALVE_HALF_LENGTH) & (np.abs(y) <= PORT_REACH)
+    return on[body | (z >= BODY_RADIUS)]
 
 
 def _new_valve(xyz: np.ndarray, from_centre: np.ndarray,
@@ -727,16 +758,14 @@ def _side_contacts(runs: list[PipeRun3D], cfg: StereoConfig,
 def _cut_at_joints(runs: list[PipeRun3D], joints: list[tuple[np.ndarray, float]]
                    ) -> list[PipeRun3D]:
     """A run through a valve or a tee is two pipes joined by it (the union may have merged
-    them): cut it at each joint ``(centre, half-width in pipe diameters)``, leaving out the
-    joint's body."""
-    for centre, half_diameters in joints:
+    them): cut it at each joint ``(centre, half-width in m)``, leaving out the joint's body."""
+    for centre, half in joints:
         cut = []
         for run in runs:
             t = _foot_on_axis(run, centre, run.diameter_m)
             if t is None:
                 cut.append(run)
                 continue
-            half = half_diameters * run.diameter_m
             for a, b in ((0.0, t - half), (t + half, run.length_m)):
                 if b - a > run.diameter_m:
                     cut.append(PipeRun3D(run.p0 + a * run.direction, run.p0 + b * run.direction,
@@ -950,7 +979,7 @@ def extract(
             return cfg.default_pipe_diameter_m
         for k in near:
             if k not in pipe_diameter:
-                pipe_diameter[k] = _instance_diameter(xyz[pipes[k]], cfg, fitted[k])
+                pipe_diameter[k] = _valve_pipe_diameter(xyz[pipes[k]], cfg, fitted[k])
         return max(pipe_diameter[k] for k in near)
 
     clusters = region_grow(xyz, np.flatnonzero(labels == VALVE), cfg, cfg.min_valve_points)
@@ -971,10 +1000,15 @@ def extract(
         steal = max(cfg.steal_radius_m, diameter)
         from_centre = np.linalg.norm(xyz - centre, axis=1)
         stolen = np.flatnonzero((instances >= 0) & (from_centre < steal))
-        points = np.union1d(members, stolen)
         up = -centre / np.linalg.norm(centre)  # towards the downward-looking sensor
-        # The type is read from the cloud below: the models differ only in a short port stub.
-        _, transform, fitness, rmse = register_valve(xyz[points], up, diameter, cfg, xyz[members])
+        # The models are registered to the cloud within their reach of the labelled points,
+        # whatever its labels: the segmentation often labels the handle and the body's top
+        # valve and the body's flanks pipe or nothing, and a model fitted to the labelled
+        # top alone sits too high; the labelled points must explain it (``support``). The
+        # type is read from the cloud below: the models differ only in a short port stub.
+        near = np.flatnonzero(from_centre < max(steal, MODEL_REACH * diameter))
+        _, transform, fitness, rmse = register_valve(xyz[near], up, diameter, cfg, xyz[members],
+                                                     labels[near] > 0)
         if fitness < cfg.valve_min_fitness:
             continue  # dropped: its stolen points stay with their pipes
         # Pipe points taken beyond its body along the flow axis (a steal radius longer than
@@ -991,7 +1025,9 @@ def extract(
     # go back to their pipes, which are drawn again with them. Then the valves the
     # segmentation missed.
     if runs:
-        on_pipe = [_on_a_pipe(v, runs, cfg) and not _no_body(v, runs, xyz, cfg) for v in valves]
+        memo: dict = {}  # the body bands of each run (:func:`_body_bands`)
+        on_pipe = [_on_a_pipe(v, runs, cfg) and not _no_body(v, runs, xyz, cfg, memo)
+                   for v in valves]
         for valve in itertools.compress(valves, [not on for on in on_pipe]):
             taken = valve.points[instances[valve.points] == valve.instance]
             instances[taken] = pipe_instances[taken]
@@ -999,7 +1035,8 @@ def extract(
         valves = list(itertools.compress(valves, on_pipe))
         if not all(on_pipe):
             runs, elbows, tees = _instance_runs(xyz, instances, fitted, crumb_xyz, cfg)
-        valves += _bulge_valves(xyz, runs, valves, instances, instance_class, cloud_tree, cfg)
+        valves += _bulge_valves(xyz, runs, valves, instances, instance_class, cloud_tree, cfg,
+                                memo)
     for valve in valves:
         refine_valve(valve, runs, cloud_tree, cfg)
     # A skeleton junction on a straight pipe (a ragged outline) is no tee: only one that
@@ -1018,9 +1055,10 @@ def extract(
     elbows = [e for e in (_on_axes(e, runs, cfg, cos_parallel) for e in elbows)
               if _branches(e, runs, cfg, cos_parallel) and _off_valves(e, valves)
               and all(np.linalg.norm(e - t) > cfg.union_distance_m for t in tees)]
-    # A valve's body is no pipe (one diameter either side of its centre); a tee's socket is,
-    # up to the centre, as the fittings are in seed 000's labels.
-    runs = _cut_at_joints(runs, [(v.centre, VALVE_HALF_LENGTH) for v in valves]
+    # A valve's body is no pipe (one diameter of the valve's pipe either side of its centre: a
+    # run's own diameter may read narrower); a tee's socket is, up to the centre, as the
+    # fittings are in seed 000's labels.
+    runs = _cut_at_joints(runs, [(v.centre, VALVE_HALF_LENGTH * v.diameter_m) for v in valves]
                           + [(t, 0.0) for t in tees])
     # The grid's tree only when some run end may need it (none: a frame of seabed only).
     # The pipe's points there: pipe labels the valves did not take (with the clusters too
@@ -1104,13 +1142,28 @@ class _BodyBands(NamedTuple):
     top: np.ndarray  # masks of those points: on the pipe's top
     left: np.ndarray  # on a valve body's flank left of the axis
     right: np.ndarray  # and right of it
+    raised: np.ndarray  # over the axis above any pipe's or body's top: a stem or a handle
 
 
-def _body_bands(run: PipeRun3D, xyz: np.ndarray) -> _BodyBands | None:
+def _body_bands(run: PipeRun3D, xyz: np.ndarray, memo: dict | None = None
+                ) -> _BodyBands | None:
     """The cloud around ``run`` in the frame of the pipe as the cloud shows it
     (:func:`_raised_profile`), with the masks of the points on the pipe's top and on a valve
     body's flanks left and right of it (``TOP_HALF_WIDTH``, ``FLANK_INNER`` to
-    ``BODY_HALF_WIDTH`` out, ``FLANK_MIN_HEIGHT`` up); None where no pipe stands out."""
+    ``BODY_HALF_WIDTH`` out, ``FLANK_MIN_HEIGHT`` up); None where no pipe stands out. ``memo``
+    (one cloud's) keeps each run's answer: the plain-pipe and the bulge tests ask for the
+    same runs."""
+    key = (run.p0.tobytes(), run.p1.tobytes(), run.diameter_m)
+    if memo is not None and key in memo:
+        return memo[key]
+    bands = _bands(run, xyz)
+    if memo is not None:
+        memo[key] = bands
+    return bands
+
+
+def _bands(run: PipeRun3D, xyz: np.ndarray) -> _BodyBands | None:
+    """:func:`_body_bands` computed."""
     basis = _run_basis(run)
     t, lat, h = _run_frame(run, xyz, basis)
     # Nothing farther counts (the profile's widest reading is three diameters; its flank bands
@@ -1125,11 +1178,12 @@ def _body_bands(run: PipeRun3D, xyz: np.ndarray) -> _BodyBands | None:
     lat, h = lat - middle, h - axis_height
     flank = ((np.abs(lat) > FLANK_INNER * d) & (np.abs(lat) < BODY_HALF_WIDTH * d)
              & (h > FLANK_MIN_HEIGHT * d))
-    return _BodyBands(d, middle, axis_height, basis, t, np.abs(lat) < TOP_HALF_WIDTH * d,
-                      flank & (lat < 0), flank & (lat > 0))
+    top = np.abs(lat) < TOP_HALF_WIDTH * d
+    return _BodyBands(d, middle, axis_height, basis, t, top, flank & (lat < 0), flank & (lat > 0),
+                      top & (h > STEM_MIN_HEIGHT * d))
 
 
-def _body_bulges(run: PipeRun3D, xyz: np.ndarray, cfg: StereoConfig
+def _body_bulges(run: PipeRun3D, xyz: np.ndarray, cfg: StereoConfig, memo: dict | None = None
                  ) -> list[tuple[float, np.ndarray, float]]:
     """(position along ``run`` from end 0, point on the axis, pipe diameter) where a valve
     body may sit: a stretch two diameters long (a body's length) with points (any label) on
@@ -1139,7 +1193,7 @@ def _body_bulges(run: PipeRun3D, xyz: np.ndarray, cfg: StereoConfig
     diameter is read too small shows its own flanks all along it). The diameter and axis are
     the pipe's as the cloud shows it: a segmentation's shell wider than the pipe hides the
     body."""
-    bands = _body_bands(run, xyz)
+    bands = _body_bands(run, xyz, memo)
     if bands is None:
         return []
     d = bands.diameter
@@ -1167,30 +1221,34 @@ def _body_bulges(run: PipeRun3D, xyz: np.ndarray, cfg: StereoConfig
     return found
 
 
-def _no_body(valve: Valve3D, runs: list[PipeRun3D], xyz: np.ndarray, cfg: StereoConfig
-             ) -> bool:
-    """Whether the cloud shows a plain pipe where a valve was registered: a run goes through
-    it (two diameters past it either way) and one of a valve body's two flanks
+def _no_body(valve: Valve3D, runs: list[PipeRun3D], xyz: np.ndarray, cfg: StereoConfig,
+             memo: dict | None = None) -> bool:
+    """Whether the cloud shows a plain pipe where a valve was registered: a run's axis goes
+    through it (or past an end by up to two diameters: the valve took the pipe's points there,
+    which cut the run) and one of a valve body's two flanks
     (:func:`_body_bands`) holds not one point within a body's length of it, with at least
     ``cfg.plain_pipe_min_top_points`` points on the pipe's top there (the segmentation called a
-    stretch of pipe top valve, and the models, whose body top is a pipe's, registered on it)."""
+    stretch of pipe top valve, and the models, whose body top is a pipe's, registered on it)
+    and fewer than ``cfg.min_valve_points`` standing a stem's height over it (a valve whose
+    body stereo left full of holes still shows its stem and handle)."""
+    plain = []
     for run in runs:
-        t = _foot_on_axis(run, valve.centre, 2.0 * run.diameter_m)
+        t = _foot_on_axis(run, valve.centre, -2.0 * run.diameter_m)
         if t is None:
             continue
-        bands = _body_bands(run, xyz)
+        bands = _body_bands(run, xyz, memo)
         if bands is None:
             continue
         at = np.abs(bands.along - t) < VALVE_HALF_LENGTH * bands.diameter
-        if (np.sum(bands.top & at) >= cfg.plain_pipe_min_top_points
-                and not ((bands.left & at).any() and (bands.right & at).any())):
-            return True
-    return False
+        if np.sum(bands.top & at) >= cfg.plain_pipe_min_top_points:
+            plain.append(np.sum(bands.raised & at) < cfg.min_valve_points
+                         and not ((bands.left & at).any() and (bands.right & at).any()))
+    return bool(plain) and all(plain)
 
 
 def _bulge_valves(xyz: np.ndarray, runs: list[PipeRun3D], valves: list[Valve3D],
                   instances: np.ndarray, instance_class: dict[int, int], tree: cKDTree,
-                  cfg: StereoConfig) -> list[Valve3D]:
+                  cfg: StereoConfig, memo: dict | None = None) -> list[Valve3D]:
     """Valves the segmentation missed (labelled pipe or background; the run goes through
     them): at each body bulge of a run (:func:`_body_bulges`) away from its ends and from other
     runs' ends (end caps and fittings' sockets are wider than the pipe too) and from the valves
@@ -1199,7 +1257,7 @@ def _bulge_valves(xyz: np.ndarray, runs: list[PipeRun3D], valves: list[Valve3D],
     bulge's). Each one's points (on its registered model) become its instance (in place)."""
     new: list[Valve3D] = []
     for run in runs:
-        for along, centre, d in _body_bulges(run, xyz, cfg):
+        for along, centre, d in _body_bulges(run, xyz, cfg, memo):
             if not 2.0 * d < along < run.length_m - 2.0 * d or any(
                     min(np.linalg.norm(centre - o.p0), np.linalg.norm(centre - o.p1)) < 2.0 * d
                     for o in runs if o is not run) or any(
@@ -1255,17 +1313,37 @@ def _principal_run(points: np.ndarray, instance: int, cfg: StereoConfig,
                      instance)
 
 
+def _valve_pipe_diameter(points: np.ndarray, cfg: StereoConfig, cyl: Cylinder | None) -> float:
+    """The diameter of a pipe instance a valve sits on (its model's scale): the larger of its
+    cylinder's and of the silhouette width (:func:`_instance_diameter`) of its points near the
+    cylinder's axis (within one and a half radii: this pipe, not a branch of the instance);
+    both read a pipe narrow (the cylinder is fitted to a narrow noisy arc of its top, the
+    labels miss flanks), seldom wide. Without a cylinder, the silhouette's."""
+    if cyl is None:
+        return _instance_diameter(points, cfg, None)
+    near = points[cyl.axis_distance(points)[0] < 1.5 * cyl.radius]
+    if len(near) < cfg.min_pipe_points:
+        return 2.0 * cyl.radius
+    return max(2.0 * cyl.radius, _instance_diameter(near, cfg, None))
+
+
 def _instance_diameter(points: np.ndarray, cfg: StereoConfig, cyl: Cylinder | None,
                        piece_m: float = 0.3) -> float:
     """An instance's pipe diameter: its cylinder's, else the median silhouette width
-    (``_principal_run``) of pieces ``piece_m`` long along its principal axis (one width of a
-    bent instance, an elbow's two legs, reads the bend as width)."""
+    (:func:`_silhouette_radius`, across each piece's principal axis) of pieces ``piece_m``
+    long along the instance's principal axis (one width of a bent instance, an elbow's two
+    legs, reads the bend as width)."""
     if cyl is not None:
         return 2.0 * cyl.radius
+
+    def width(members: np.ndarray) -> float:
+        centred = members - members.mean(0)
+        return 2.0 * _silhouette_radius(
+            members, np.linalg.svd(centred, full_matrices=False)[2][0], cfg)
+
     centred = points - points.mean(0)
     t = centred @ np.linalg.svd(centred, full_matrices=False)[2][0]
     pieces = max(1, int(np.ptp(t) / piece_m))
     piece = np.minimum(((t - t.min()) / (np.ptp(t) + 1e-12) * pieces).astype(int), pieces - 1)
-    fits = [_principal_run(points[piece == k], -1, cfg, None).diameter_m
-            for k in range(pieces) if np.sum(piece == k) >= 6]
-    return float(np.median(fits)) if fits else _principal_run(points, -1, cfg, None).diameter_m
+    fits = [width(points[piece == k]) for k in range(pieces) if np.sum(piece == k) >= 6]
+    return float(np.median(fits)) if fits else width(points)

@@ -688,21 +688,37 @@ def _coaxial(a: Cylinder, b: Cylinder) -> bool:
     return _same_axis((a.point, a.direction, a.radius), (b.point, b.direction, b.radius))
 
 
-def _valve_pieces(pieces: list[np.ndarray], t: np.ndarray, gap_m: float) -> list[np.ndarray]:
+def _beside_axis(points: np.ndarray, cyl: Cylinder) -> float:
+    """How far the centre of ``points`` lies to one side of the axis of ``cyl`` (square to the
+    axis and to the direction towards the sensor), m."""
+    side = _cross(cyl.direction, cyl.toward_sensor())
+    return abs((points.mean(0) - cyl.point) @ side)
+
+
+def _valve_pieces(pieces: list[np.ndarray], t: np.ndarray, centred: list[bool],
+                  gap_m: float) -> list[np.ndarray]:
     """The ``pieces`` (index arrays) joined where their extents along a run (``t`` of every
-    point) overlap or come within ``gap_m``: a valve's body, stem and handle often come
-    apart in a stereo cloud (the stem is thin, the lever stands off the body), and are one
-    valve. Single pieces come back as they are."""
+    point) overlap or come within ``gap_m`` and one of them is ``centred`` over the run's
+    axis: a valve's body, stem and handle often come apart in a stereo cloud (the stem is
+    thin, the lever stands off the body), and are one valve whose body sits over the axis.
+    Rocks either side of a pipe are no body. Other pieces come back as they are."""
     if len(pieces) < 2:
         return pieces
-    spans = sorted(((t[p].min(), t[p].max(), p) for p in pieces), key=lambda s: s[0])
+    spans = sorted(zip((t[p].min() for p in pieces), (t[p].max() for p in pieces), pieces,
+                       centred, strict=True), key=lambda s: s[0])
     groups = [[spans[0]]]
     for span in spans[1:]:
         if span[0] <= max(s[1] for s in groups[-1]) + gap_m:
             groups[-1].append(span)
         else:
             groups.append([span])
-    return [np.concatenate([s[2] for s in g]) if len(g) > 1 else g[0][2] for g in groups]
+    out = []
+    for group in groups:
+        if len(group) > 1 and any(s[3] for s in group):
+            out.append(np.concatenate([s[2] for s in group]))
+        else:
+            out += [s[2] for s in group]
+    return out
 
 
 def valve_regions(xyz: np.ndarray, labels: np.ndarray, cylinders: list[Cylinder],
@@ -724,13 +740,13 @@ def valve_regions(xyz: np.ndarray, labels: np.ndarray, cylinders: list[Cylinder]
         attached = near_run & (height > cyl.radius + tol) & (dist < reach)
         candidates = np.flatnonzero(attached & free)
         pieces = _components(xyz, candidates, cfg.grow_radius_m, cfg.min_valve_points)
-        for region in _valve_pieces(pieces, t, 2.0 * cyl.radius):
-            # A valve sits on the pipe: its centre is over the axis. A rock beside the pipe
-            # rising above it is off to one side.
-            offset = xyz[region].mean(0) - cyl.point
-            lateral = abs(offset @ _cross(cyl.direction, up))
+        # A valve sits on the pipe: its centre is over the axis. A rock beside the pipe rising
+        # above it is off to one side.
+        centred = [_beside_axis(xyz[p], cyl) < cyl.radius for p in pieces]
+        for region in _valve_pieces(pieces, t, centred, 2.0 * cyl.radius):
             compact = np.ptp(xyz[region], axis=0).max() < cfg.max_valve_extent_m
-            if lateral < cyl.radius and compact and _tall(xyz[region], cyl, cfg) and not any(
+            if _beside_axis(xyz[region], cyl) < cyl.radius and compact and _tall(
+                    xyz[region], cyl, cfg) and not any(
                     _fitting_of(xyz[region], other, cfg) for other in cylinders
                     if other.radius > cyl.radius and not _coaxial(cyl, other)):
                 regions.append(region)

@@ -89,26 +89,45 @@ def test_support_ranks_the_true_cylinder_first():
     assert support[0] == np.sum(in_shell & agree)
 
 
+def _pipe_with_tops(tops: list[np.ndarray], r: float = 0.05, depth: float = 1.5):
+    """(cloud, cylinder) of a pipe of radius ``r`` lying along x on a flat seabed seen from
+    ``depth`` above its axis, with the extra points ``tops`` (optical frame)."""
+    grid = np.arange(-0.5, 0.5, 0.008)
+    x, y = (a.ravel() for a in np.meshgrid(grid, grid))
+    z = np.full(len(x), depth + r)  # the seabed
+    pipe = np.abs(y) < r
+    z[pipe] = depth - np.sqrt(r**2 - y[pipe] ** 2)
+    cyl = Cylinder(np.array([0.0, 0.0, depth]), np.array([1.0, 0.0, 0.0]), r, (-0.5, 0.5), 0.0)
+    return np.concatenate([np.column_stack((x, y, z)), *tops]), cyl
+
+
+def _bar(x: tuple[float, float], y: tuple[float, float], z: float) -> np.ndarray:
+    """Points 4 mm apart on a flat rectangle ``x`` by ``y`` at depth ``z``."""
+    px, py = (a.ravel() for a in np.meshgrid(np.arange(*x, 0.004), np.arange(*y, 0.004)))
+    return np.column_stack((px, py, np.full(len(px), z)))
+
+
 def test_valve_body_and_lever_apart_are_one_valve():
     """A closed valve seen from above with its thin stem lost: the body (1.5 pipe radii high,
     below a valve's height) and the lever (a valve's height, but off to one side of the pipe,
     across it) come apart in the cloud; together they are one valve on the pipe."""
     r, depth = 0.05, 1.5
-    grid = np.arange(-0.5, 0.5, 0.008)
-    x, y = (a.ravel() for a in np.meshgrid(grid, grid))
-    z = np.full(len(x), depth + r)  # the seabed, the pipe lying on it along x
-    pipe = np.abs(y) < r
-    z[pipe] = depth - np.sqrt(r**2 - y[pipe] ** 2)
-    body = (np.abs(x) < 2 * r) & (np.abs(y) < 1.5 * r)
-    z[body] = depth - np.sqrt((1.5 * r) ** 2 - y[body] ** 2)
-    # The lever: a bar at 2.5 radii over the axis, from the valve's centre across the pipe.
-    lx, ly = (a.ravel() for a in np.meshgrid(np.arange(-0.2 * r, 0.2 * r, 0.004),
-                                             np.arange(0.3 * r, 2.1 * r, 0.004)))
-    lever = np.column_stack((lx, ly, np.full(len(lx), depth - 2.5 * r)))
-    cloud = np.concatenate([np.column_stack((x, y, z)), lever])
-    cyl = Cylinder(np.array([0.0, 0.0, depth]), np.array([1.0, 0.0, 0.0]), r, (-0.5, 0.5), 0.0)
-    labels = label_shells(cloud, [cyl], CFG)
-    regions = valve_regions(cloud, labels, [cyl], CFG)
+    # The body's top over the axis (the body's flanks fall away below a valve's height), and
+    # the lever at 2.5 radii over the axis, from the valve's centre across the pipe.
+    body = _bar((-2 * r, 2 * r), (-0.6 * r, 0.6 * r), depth - 1.45 * r)
+    lever = _bar((-0.2 * r, 0.2 * r), (0.3 * r, 2.1 * r), depth - 2.5 * r)
+    cloud, cyl = _pipe_with_tops([body, lever], r, depth)
+    regions = valve_regions(cloud, label_shells(cloud, [cyl], CFG), [cyl], CFG)
     assert len(regions) == 1
     centre = cloud[regions[0]].mean(0)
     assert abs(centre[0]) < r and len(regions[0]) > len(lever)
+
+
+def test_rocks_either_side_of_a_pipe_are_no_valve():
+    """Two rocks rising above a pipe, one either side of it at the same place along it: each
+    is off to one side, and together (centred over the axis) they still hold no body."""
+    r, depth = 0.05, 1.5
+    rocks = [_bar((-0.6 * r, 0.6 * r), y, depth - 2.2 * r)
+             for y in ((1.3 * r, 2.5 * r), (-2.5 * r, -1.3 * r))]
+    cloud, cyl = _pipe_with_tops(rocks, r, depth)
+    assert valve_regions(cloud, label_shells(cloud, [cyl], CFG), [cyl], CFG) == []

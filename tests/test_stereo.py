@@ -11,12 +11,13 @@ import pytest
 from typer.testing import CliRunner
 
 from frontends.config import StereoConfig
-from frontends.iea import extract, register_valve
+from frontends.iea import extract, region_grow, register_valve
 from frontends.observations import PipeObservation, PointKind, PointObservation
 from frontends.pointcloud_io import cloud_from_pointcloud2, make_cloud, read_cloud
 from frontends.segmentation import (
     PIPE,
     VALVE,
+    Cylinder,
     range_sigma,
     ray_noise,
     segment_geometric,
@@ -394,3 +395,79 @@ def test_iea_elbow_between_two_instances():
     assert not extraction.pipe_ends
     for run in extraction.runs:
         assert min(np.linalg.norm(end - extraction.elbows[0]) for end in (run.p0, run.p1)) < 0.02
+
+
+def _valve_on_a_tee(seed: int, diameter: float = 0.1):
+    """(cloud, labels, cylinders, valve centre) of a 3-way valve joining a trunk (along x, cut
+    at the body's faces) and a branch (along -y, from the port's end) on a flat seabed, seen
+    from above: the labels call the valve's stem and lever valve and its body and port pipe
+    (as the geometric segmentation does), and the pipes' cylinders are a fifth too narrow
+    (fitted to the narrow arc of their tops)."""
+    rng = np.random.default_rng(seed)
+    radius = diameter / 2
+    x, y = np.array([1.0, 0.0]), np.array([0.0, -1.0])
+    pipes = np.concatenate([_pipe_surface(rng, -0.7 * x, x, 0.7 - diameter, radius),
+                            _pipe_surface(rng, diameter * x, x, 0.7 - diameter, radius),
+                            _pipe_surface(rng, diameter * y, y, 0.6 - diameter, radius)])
+    centre = np.array([0.0, 0.0, 1.5])
+    up = np.array([0.0, 0.0, -1.0])
+    model = load_valve_model("3way") * diameter  # its port on the model's +y: world -y
+    valve = model @ np.column_stack([[1.0, 0.0, 0.0], np.cross(up, [1.0, 0.0, 0.0]), up]).T \
+        + centre
+    gx, gy = np.meshgrid(np.arange(-0.8, 0.8, 0.012), np.arange(-0.7, 0.5, 0.012))
+    seabed = np.c_[gx.ravel(), gy.ravel(), np.full(gx.size, 1.5 + radius)]
+    hidden = (np.abs(seabed[:, 1]) < 0.8 * diameter) | (
+        (np.abs(seabed[:, 0]) < 0.8 * diameter) & (seabed[:, 1] < 0.0))
+    xyz = np.concatenate([pipes, valve, seabed[~hidden]])
+    xyz += rng.normal(scale=0.002, size=xyz.shape)
+    labels = np.zeros(len(xyz), np.uint8)
+    labels[:len(pipes) + len(valve)] = PIPE
+    labels[len(pipes):len(pipes) + len(valve)][model[:, 2] > 0.8 * diameter] = VALVE
+    cylinders = [Cylinder(centre, np.r_[axis, 0.0], 0.4 * diameter, (-0.7, 0.7), 0.001)
+                 for axis in (x, y)]
+    return xyz, labels, cylinders, centre
+
+
+@pytest.mark.parametrize("seed", [0, 2])
+def test_iea_valve_on_a_tee_parts_the_three_pipes(seed):
+    """A valve found at a tee takes its whole body, though the labels call it pipe and the
+    pipes' cylinders read narrow: its diameter is the pipes' as their silhouettes show them,
+    and it is registered to the cloud around it whatever the labels. Its body then parts the
+    trunk's two halves and the branch (three pipe instances, each run ending at the valve's
+    body: the branch 0.5 m long, the trunk's halves 0.6 m)."""
+    xyz, labels, cylinders, centre = _valve_on_a_tee(seed)
+    extraction = extract(xyz, labels, CFG, cylinders)
+    assert len(extraction.valves) == 1
+    valve = extraction.valves[0]
+    assert valve.valve_type == "3way"
+    assert abs(valve.diameter_m - 0.1) < 0.01
+    assert np.linalg.norm(valve.centre - centre) < 0.03
+    pipes = region_grow(xyz, np.flatnonzero(extraction.point_labels() == PIPE), CFG,
+                        CFG.min_pipe_points)
+    assert len(pipes) == 3
+    assert sorted(r.ends.count("valve") for r in extraction.runs) == [1, 1, 1]
+    assert np.allclose(sorted(r.length_m for r in extraction.runs), [0.5, 0.6, 0.6], atol=0.04)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_iea_keeps_a_valve_whose_body_flank_is_a_hole(seed):
+    """Stereo leaves holes on a textureless valve body. Labels as the segmentation gives them
+    when a body is wider than its pipe's shell: the body pipe, the stem and handle valve. With
+    one flank of the body gone from the cloud, the stem and handle standing over the pipe
+    still make it a valve (a stretch of plain pipe top has nothing above it)."""
+    radius = 0.06
+    cloud, (axis_point, direction) = _downward_scene(np.random.default_rng(seed), valve="2way",
+                                                     rocks=0, radius=radius)
+    rel = cloud.xyz - axis_point
+    along = rel @ direction
+    side = rel @ np.cross([0.0, 0.0, -1.0], direction)
+    up = -rel[:, 2]
+    off_axis = np.linalg.norm(rel - np.outer(along, direction), axis=1)
+    labels = np.where(off_axis < 1.6 * radius, PIPE, 0).astype(np.uint8)
+    at_valve = np.abs(along) < 2 * radius
+    labels[at_valve & (up > 1.6 * radius) & (np.abs(side) < 2 * radius)] = VALVE
+    kept = ~(at_valve & (side > 1.1 * radius) & (up > 0.3 * radius))
+    extraction = extract(cloud.xyz[kept], labels[kept], CFG)
+    assert len(extraction.valves) == 1
+    assert np.linalg.norm(extraction.valves[0].centre - axis_point) < radius
+    assert sorted(r.ends.count("valve") for r in extraction.runs) == [1, 1]
