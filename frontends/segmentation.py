@@ -683,8 +683,9 @@ def _fitting_of(points: np.ndarray, cyl: Cylinder, cfg: StereoConfig) -> bool:
 
 
 def _coaxial(a: Cylinder, b: Cylinder) -> bool:
-    """Whether two cylinders lie on one axis (parallel within 10 degrees, the axis of each
-    within the larger radius of the other's): one pipe cut in two, e.g. at a valve body."""
+    """Whether two cylinders lie on one axis (:func:`_same_axis`: parallel within 10 degrees,
+    the axis point of ``a`` within the larger radius of the axis line of ``b``): one pipe cut in
+    two, e.g. at a valve body."""
     return _same_axis((a.point, a.direction, a.radius), (b.point, b.direction, b.radius))
 
 
@@ -695,37 +696,49 @@ def _beside_axis(points: np.ndarray, cyl: Cylinder) -> float:
     return abs((points.mean(0) - cyl.point) @ side)
 
 
-def _valve_pieces(pieces: list[np.ndarray], t: np.ndarray, centred: list[bool],
-                  gap_m: float) -> list[np.ndarray]:
-    """The ``pieces`` (index arrays) joined where their extents along a run (``t`` of every
-    point) overlap or come within ``gap_m`` and one of them is ``centred`` over the run's
-    axis: a valve's body, stem and handle often come apart in a stereo cloud (the stem is
-    thin, the lever stands off the body), and are one valve whose body sits over the axis.
-    Rocks either side of a pipe are no body. Other pieces come back as they are."""
-    if len(pieces) < 2:
-        return pieces
+def _valve_groups(pieces: list[np.ndarray], t: np.ndarray, centred: list[bool],
+                  gap_m: float) -> list[list[np.ndarray]]:
+    """The ``pieces`` (index arrays) in groups: those whose extents along a run (``t`` of every
+    point) overlap or come within ``gap_m``, when one of them is ``centred`` over the run's
+    axis (a valve's body, stem and handle often come apart in a stereo cloud: the stem is
+    thin, the lever stands off the body; rocks either side of a pipe are no body); every
+    other piece a group of its own."""
     spans = sorted(zip((t[p].min() for p in pieces), (t[p].max() for p in pieces), pieces,
                        centred, strict=True), key=lambda s: s[0])
-    groups = [[spans[0]]]
-    for span in spans[1:]:
-        if span[0] <= max(s[1] for s in groups[-1]) + gap_m:
-            groups[-1].append(span)
+    chains: list[list] = []
+    for span in spans:
+        if chains and span[0] <= chains[-1][0] + gap_m:
+            chains[-1][0] = max(chains[-1][0], span[1])
+            chains[-1][1].append(span)
         else:
-            groups.append([span])
-    out = []
-    for group in groups:
-        if len(group) > 1 and any(s[3] for s in group):
-            out.append(np.concatenate([s[2] for s in group]))
+            chains.append([span[1], [span]])
+    groups = []
+    for _, chain in chains:
+        if any(s[3] for s in chain):
+            groups.append([s[2] for s in chain])
         else:
-            out += [s[2] for s in group]
-    return out
+            groups += [[s[2]] for s in chain]
+    return groups
+
+
+def _is_valve(points: np.ndarray, cyl: Cylinder, cylinders: list[Cylinder],
+              cfg: StereoConfig) -> bool:
+    """Whether ``points`` standing over the pipe ``cyl`` are a valve on it: centred over its
+    axis (a rock beside the pipe rising above it is off to one side), compact, a valve's
+    height, and not the fitting of a wider pipe (``cylinders``) that is not this one's."""
+    return bool(_beside_axis(points, cyl) < cyl.radius
+                and np.ptp(points, axis=0).max() < cfg.max_valve_extent_m
+                and _tall(points, cyl, cfg)
+                and not any(_fitting_of(points, other, cfg) for other in cylinders
+                            if other.radius > cyl.radius and not _coaxial(cyl, other)))
 
 
 def valve_regions(xyz: np.ndarray, labels: np.ndarray, cylinders: list[Cylinder],
                   cfg: StereoConfig) -> list[np.ndarray]:
     """Clusters (point indices) of the BACKGROUND points of ``labels`` that are valves on the
-    ``cylinders``: compact, standing well above a pipe's top (towards the sensor) and centred
-    over its axis. A point joins one valve at most."""
+    ``cylinders`` (:func:`_is_valve`); the pieces of one valve together (:func:`_valve_groups`),
+    or, when a group is no valve (a rock beside the valve joined it), its pieces one by one.
+    A point joins one valve at most."""
     tol = shell_tolerance(xyz, cfg)
     free = labels == BACKGROUND
     regions = []
@@ -735,20 +748,19 @@ def valve_regions(xyz: np.ndarray, labels: np.ndarray, cylinders: list[Cylinder]
         # within a valve's reach of the axis; valve bodies, stems and handles all are.
         reach = cfg.valve_reach_radii * cyl.radius
         near_run = (t >= cyl.t_range[0] - reach) & (t <= cyl.t_range[1] + reach)
-        up = cyl.toward_sensor()
-        height = (xyz - cyl.point) @ up
+        height = (xyz - cyl.point) @ cyl.toward_sensor()
         attached = near_run & (height > cyl.radius + tol) & (dist < reach)
         candidates = np.flatnonzero(attached & free)
         pieces = _components(xyz, candidates, cfg.grow_radius_m, cfg.min_valve_points)
-        # A valve sits on the pipe: its centre is over the axis. A rock beside the pipe rising
-        # above it is off to one side.
         centred = [_beside_axis(xyz[p], cyl) < cyl.radius for p in pieces]
-        for region in _valve_pieces(pieces, t, centred, 2.0 * cyl.radius):
-            compact = np.ptp(xyz[region], axis=0).max() < cfg.max_valve_extent_m
-            if _beside_axis(xyz[region], cyl) < cyl.radius and compact and _tall(
-                    xyz[region], cyl, cfg) and not any(
-                    _fitting_of(xyz[region], other, cfg) for other in cylinders
-                    if other.radius > cyl.radius and not _coaxial(cyl, other)):
+        for group in _valve_groups(pieces, t, centred, 2.0 * cyl.radius):
+            whole = np.concatenate(group)
+            if _is_valve(xyz[whole], cyl, cylinders, cfg):
+                found = [whole]
+            else:
+                found = [p for p in group if len(group) > 1 and _is_valve(xyz[p], cyl,
+                                                                           cylinders, cfg)]
+            for region in found:
                 regions.append(region)
                 free[region] = False
     return regions

@@ -131,3 +131,14 @@ def test_rocks_either_side_of_a_pipe_are_no_valve():
              for y in ((1.3 * r, 2.5 * r), (-2.5 * r, -1.3 * r))]
     cloud, cyl = _pipe_with_tops(rocks, r, depth)
     assert valve_regions(cloud, label_shells(cloud, [cyl], CFG), [cyl], CFG) == []
+
+
+def test_a_rock_beside_a_valve_leaves_the_valve_alone():
+    """A rock rising beside the pipe at the valve, larger than the valve's standing part: the
+    two together are no valve (off to one side), so the valve is taken alone."""
+    r, depth = 0.05, 1.5
+    valve = _bar((-0.6 * r, 0.6 * r), (-0.6 * r, 0.6 * r), depth - 2.2 * r)
+    rock = _bar((0.5 * r, 3.5 * r), (1.4 * r, 3.4 * r), depth - 2.2 * r)
+    cloud, cyl = _pipe_with_tops([valve, rock], r, depth)
+    regions = valve_regions(cloud, label_shells(cloud, [cyl], CFG), [cyl], CFG)
+    assert [len(region) for region in regions] == [len(valve)]
