@@ -1007,6 +1007,8 @@ def extract(
         # top alone sits too high; the labelled points must explain it (``support``). The
         # type is read from the cloud below: the models differ only in a short port stub.
         near = np.flatnonzero(from_centre < max(steal, MODEL_REACH * diameter))
+        if not len(near):
+            continue  # a ring-shaped cluster with nothing near its centroid: no valve body
         _, transform, fitness, rmse = register_valve(xyz[near], up, diameter, cfg, xyz[members],
                                                      labels[near] > 0)
         if fitness < cfg.valve_min_fitness:
