@@ -471,3 +471,12 @@ def test_iea_keeps_a_valve_whose_body_flank_is_a_hole(seed):
     assert len(extraction.valves) == 1
     assert np.linalg.norm(extraction.valves[0].centre - axis_point) < radius
     assert sorted(r.ends.count("valve") for r in extraction.runs) == [1, 1]
+
+
+def test_iea_skips_a_ring_of_valve_labels():
+    """A ring of points labelled valve (0.2 m across) has none near its centroid to register
+    a valve model on: no valve, and no error."""
+    angle = np.linspace(0.0, 2.0 * np.pi, 400, endpoint=False)
+    ring = np.column_stack((0.2 * np.cos(angle), 0.2 * np.sin(angle), np.full(400, 1.5)))
+    extraction = extract(ring, np.full(len(ring), VALVE, np.uint8), CFG)
+    assert not extraction.valves
