@@ -88,7 +88,18 @@ class StereoConfig(BaseModel):
     )
     max_normal_error_deg: float = Field(
         15.0, gt=0.0,
-        description="clean-cylinder test: median angle between normals and the radial direction",
+        description="clean-cylinder test: median angle between normals and the radial direction "
+        "at disparity_noise_px (in proportion to a noisier frame's measured noise), deg",
+    )
+    noise_min_depth_m: float = Field(
+        1.5, gt=0.0,
+        description="a frame's disparity noise is measured on its points beyond this depth, where "
+        "it outweighs the seabed's relief, m",
+    )
+    noise_min_triples: int = Field(
+        500, ge=1,
+        description="fewest row triples (three successive, equally spaced pixels of an image row) "
+        "a measured disparity noise needs; with fewer the frame keeps disparity_noise_px",
     )
     raised_cell_m: float = Field(
         0.05, gt=0.0, description="grid cell of the ground-depth map for raised regions, m"

@@ -9,7 +9,8 @@ geometry alone, so a colour shift between data sets can cost hypotheses but neve
   pipe on rock; stereo normals on a 6 cm pipe are too noisy for (a)), whole and in local
   patches (a region holding a tee, an elbow or a valve is no one cylinder). Pair hypotheses
   are ranked by support, one per axis. What the accepted pipes leave of the pipe-coloured
-  regions (a tee's branch, the run beyond a valve) is seeded and fitted again.
+  regions (a tee's branch, the run beyond a valve) is seeded and fitted again, each on the run
+  through its seed.
 - Shells follow the stereo noise: range noise lies along the viewing ray and the image plane
   is sharp, so a shell is as thick as the range noise at a pipe's top and thin at its
   silhouette (a thick one there takes in the seabed beside a thin pipe at range). A
@@ -17,6 +18,8 @@ geometry alone, so a colour shift between data sets can cost hypotheses but neve
 - Acceptance: a least-squares cylinder whose radius is in the physical range of pipes, whose
   shell holds points along a continuous length of several diameters, whose visible arc is wide
   enough, and whose inside is empty (a pipe is solid; a rock surface cut by a cylinder is not).
+  Without colour support it must also be clean (residual and normals at the range noise): the
+  frame's own disparity noise, measured along its image rows, where it exceeds the config's.
 
 Valves are compact clusters attached to an accepted pipe that stand out of its shell towards
 the sensor (body, stem and handle are wider than the pipe), unless a wider accepted pipe
@@ -178,9 +181,13 @@ class _CylinderFitter:
     """Fits and scores cylinder hypotheses on one (downsampled) cloud with normals."""
 
     def __init__(
-        self, xyz: np.ndarray, normals: np.ndarray, salient: np.ndarray, cfg: StereoConfig
+        self, xyz: np.ndarray, normals: np.ndarray, salient: np.ndarray, cfg: StereoConfig,
+        noise_ratio: float = 1.0,
     ) -> None:
         self.xyz, self.normals, self.salient, self.cfg = xyz, normals, salient, cfg
+        # The frame's disparity noise over the config's: the clean-cylinder tests of ``accept``
+        # allow for it.
+        self.noise_ratio = noise_ratio
         # The geometry is float64 whatever ``xyz`` is (float32 from the clouds): cast once here
         # rather than in every pass over the points (exact, so the results are the same).
         self.xyz64 = np.asarray(xyz, np.float64)
@@ -237,14 +244,20 @@ class _CylinderFitter:
             (self.noise2[0][idx], self.noise2[1][idx]), self.cfg)
         return in_shell, dist, t
 
-    def longest_run(self, t: np.ndarray) -> tuple[float, float]:
-        """The longest interval of ``t`` with no gap wider than the allowed one."""
-        order = np.sort(t)
-        breaks = np.flatnonzero(np.diff(order) > self.cfg.max_gap_m)
+    def longest_run(self, t: np.ndarray, seed: np.ndarray | None = None) -> tuple[float, float]:
+        """The longest interval of ``t`` with no gap wider than the allowed one; with ``seed``
+        (a mask over ``t``) the one holding most seed points, the longest of those."""
+        order = np.argsort(t)
+        ts = t[order]
+        breaks = np.flatnonzero(np.diff(ts) > self.cfg.max_gap_m)
         starts = np.r_[0, breaks + 1]
-        ends = np.r_[breaks, len(order) - 1]
-        best = int(np.argmax(order[ends] - order[starts]))
-        return float(order[starts[best]]), float(order[ends[best]])
+        ends = np.r_[breaks, len(ts) - 1]
+        score = ts[ends] - ts[starts]
+        if seed is not None and seed.any():
+            # Seed points first; the length (scaled under one point) breaks ties.
+            score = np.add.reduceat(seed[order].astype(float), starts) + score / (score.max() + 1.0)
+        best = int(np.argmax(score))
+        return float(ts[starts[best]]), float(ts[ends[best]])
 
     def run_members(self, point, direction, radius) -> np.ndarray | None:
         """Indices of the shell points on the longest continuous run of one hypothesis."""
@@ -287,14 +300,16 @@ class _CylinderFitter:
 
     def refine(
         self, members: np.ndarray, start: tuple | None = None, iterations: int = 3,
-        colour_only: bool = True,
+        colour_only: bool = True, on_seed: bool = False,
     ) -> Cylinder | None:
         """Least-squares cylinder from the points ``members`` (indices), re-selecting the shell
         inliers each iteration, from a ``start`` (point, direction, radius) hypothesis or from
         the points' principal axis; ``None`` when no cylinder of a pipe's radius fits. With
         ``colour_only``, members mostly of pipe colour have their circle fitted to the shell
         points of pipe colour only (at range the shell of a thin pipe takes in the seabed beside
-        it, which pulls the radius out)."""
+        it, which pulls the radius out). With ``on_seed`` the run is the one through the
+        members (not the longest on the axis line, which can be a crossing pipe's or a
+        ridge's), and a step that loses the pipe keeps the last cylinder."""
         pts = self.xyz[members]
         if len(pts) < self.cfg.min_pipe_points:
             return None
@@ -316,6 +331,11 @@ class _CylinderFitter:
         rel2 = self.norm2 - 2.0 * (self.xyz64 @ line_point) + line_point @ line_point
         near = rel2 - along**2 < reach**2
         sub = self.subset(near)
+        seed = None
+        if on_seed:
+            seed = np.zeros(len(self.xyz), bool)
+            seed[members] = True
+            seed = seed[near]
         cylinder = None
         for iteration in range(iterations):
             u, v = _basis(direction)
@@ -327,8 +347,10 @@ class _CylinderFitter:
             # The whole-width shell: its flanks hold the points that pin the radius down.
             in_shell, dist, t = sub.shell(point, direction, radius, thin_flanks=False)
             if in_shell.sum() < self.cfg.min_pipe_points:
-                return None
-            lo, hi = sub.longest_run(t[in_shell])
+                # (A remnant's circle fitted to a narrow arc of its colour can run off to a
+                # radius bound and leave the shell.)
+                return cylinder if on_seed else None
+            lo, hi = sub.longest_run(t[in_shell], None if seed is None else seed[in_shell])
             keep = in_shell & (t >= lo) & (t <= hi)
             rms = float(np.sqrt(np.mean((dist[keep] - radius) ** 2)))
             cylinder = Cylinder(point, direction, radius, (lo, hi), rms)
@@ -391,7 +413,7 @@ class _CylinderFitter:
         if self.salient[keep].mean() < cfg.colour_support:
             # Without colour support the shape alone must be a clean cylinder: residual at the
             # range noise and normals square to the axis.
-            sigma = float(np.median(range_sigma(self.xyz[keep, 2], cfg)))
+            sigma = self.noise_ratio * float(np.median(range_sigma(self.xyz[keep, 2], cfg)))
             if cyl.rms > 2.0 * sigma + 0.002:
                 return None
             # Over the whole-width shell: the flanks, where the thin shell keeps few points,
@@ -401,7 +423,9 @@ class _CylinderFitter:
             radial = rel - np.outer(rel @ cyl.direction, cyl.direction)
             radial /= np.linalg.norm(radial, axis=1, keepdims=True)
             cos = np.abs(np.einsum("ij,ij->i", radial, self.normals[wide]))
-            if np.degrees(np.arccos(np.median(np.clip(cos, 0.0, 1.0)))) > cfg.max_normal_error_deg:
+            # PCA normals err in proportion to the range noise over their neighbourhood.
+            limit = cfg.max_normal_error_deg * self.noise_ratio
+            if np.degrees(np.arccos(np.median(np.clip(cos, 0.0, 1.0)))) > limit:
                 return None
         return np.flatnonzero(keep)
 
@@ -430,7 +454,10 @@ def height_above_ground(xyz: np.ndarray, cfg: StereoConfig) -> np.ndarray:
     flat = ij[:, 0] * shape[1] + ij[:, 1]
     # Per-cell medians at once: points sorted by cell, then depth; the middle one (the mean of
     # the middle two) of each cell's run.
-    order = np.lexsort((xyz[:, 2], flat))
+    # One sort of a float key, the cell plus the depth scaled into [0, 0.5): the order of the
+    # two-key lexsort (the key resolves depths far finer than float32 ones differ), faster.
+    depth = np.asarray(xyz[:, 2], np.float64)
+    order = np.argsort(flat + 0.5 * (depth - depth.min()) / (np.ptp(depth) + 1e-9))
     z_sorted = xyz[order, 2]
     starts = np.flatnonzero(np.r_[True, np.diff(flat[order]) > 0])
     counts = np.diff(np.r_[starts, len(order)])
@@ -529,6 +556,29 @@ def _same_axis(a: tuple, b: tuple) -> bool:
     return bool(np.linalg.norm(rel - (rel @ b[1]) * b[1]) < max(a[2], b[2]))
 
 
+def measured_disparity_noise(xyz: np.ndarray, cfg: StereoConfig) -> float | None:
+    """Disparity noise sigma of a stereo cloud in image order (pixels), from the second
+    differences of disparity along image rows: a plane's disparity is affine in the pixel
+    coordinates, so over three equally spaced pixels of a row it cancels and leaves the noise
+    (variance 6 sigma^2). Only points beyond ``noise_min_depth_m`` count (nearer, the seabed's
+    millimetre relief shows in disparity as much as the noise); ``None`` when fewer than
+    ``noise_min_triples`` triples qualify (a cloud out of image order has none). A quarter of
+    the cloud, in runs of 64 successive points, is plenty (and a quarter of the time)."""
+    runs = len(xyz) // 256
+    xyz = np.asarray(xyz[: 256 * runs], np.float32).reshape(runs, 4, 64, 3)[:, 0].reshape(-1, 3)
+    depth = np.maximum(xyz[:, 2], 1e-3)
+    u, v = (cfg.focal_px * xyz[:, :2] / depth[:, None]).T
+    step, next_step = u[1:-1] - u[:-2], u[2:] - u[1:-1]
+    triple = ((np.abs(v[2:] - v[:-2]) < 0.5) & (step > 0.0)
+              & (np.abs(next_step - step) < 0.25 * step) & (depth[1:-1] > cfg.noise_min_depth_m))
+    if triple.sum() < cfg.noise_min_triples:
+        return None
+    disparity = cfg.focal_px * cfg.baseline_m / depth
+    second = (disparity[:-2] - 2.0 * disparity[1:-1] + disparity[2:])[triple]
+    # The median absolute value of a normal variable is 0.6745 sigma.
+    return float(np.median(np.abs(second)) / (0.6745 * np.sqrt(6.0)))
+
+
 def find_pipes(xyz: np.ndarray, rgb: np.ndarray | None, cfg: StereoConfig) -> list[Cylinder]:
     """Accepted pipe cylinders in a cloud: every hypothesis refined and tested, then the best
     supported first, skipping any whose points an accepted one mostly holds already."""
@@ -543,7 +593,12 @@ def find_pipes(xyz: np.ndarray, rgb: np.ndarray | None, cfg: StereoConfig) -> li
         for region in _colour_regions(pts, rgb[keep], cfg):
             salient[region] = True
             seeds.append((region, None))
-    fitter = _CylinderFitter(pts, estimate_normals(pts, cfg.normal_knn), salient, cfg)
+    # Turbidity and weak texture raise the noise above the rig's nominal value (the config's,
+    # kept as the floor). Measured on the cloud as given: the downsampled one is out of image
+    # order.
+    measured = measured_disparity_noise(xyz, cfg)
+    ratio = 1.0 if measured is None else max(1.0, measured / cfg.disparity_noise_px)
+    fitter = _CylinderFitter(pts, estimate_normals(pts, cfg.normal_knn), salient, cfg, ratio)
     tree = cKDTree(pts)  # one tree for the patches and the pair partners
     if rgb is not None and cfg.use_colour_hypotheses:
         # A region of pipe colour can hold a tee, an elbow or a valve, which no one cylinder
@@ -592,15 +647,17 @@ def find_pipes(xyz: np.ndarray, rgb: np.ndarray | None, cfg: StereoConfig) -> li
         for region in _components(pts, rest, cfg.grow_radius_m, cfg.min_pipe_points):
             extra += [(index[region], None)] + [(index[local], None) for local in
                                                 patches(pts, tree, region, rng, cfg)]
-        scored = _fit_seeds(fitter.subset(free), extra)
+        scored = _fit_seeds(fitter.subset(free), extra, on_seed=True)
         _select([(score, cyl, free[support]) for score, cyl, support in scored], accepted,
                 taken, cfg)
     return accepted
 
 
-def _fit_seeds(fitter: _CylinderFitter, seeds: list, colour_only: bool = True) -> list:
+def _fit_seeds(fitter: _CylinderFitter, seeds: list, colour_only: bool = True,
+               on_seed: bool = False) -> list:
     """(support size, cylinder, support) of every seed (members, start) that refines
-    (``_CylinderFitter.refine``) to a cylinder passing ``accept``."""
+    (``_CylinderFitter.refine`` with ``colour_only`` and ``on_seed``) to a cylinder passing
+    ``accept``."""
     scored = []
     # The patches of a small colour region are often the whole region again: fit each point
     # set once (refine and accept are deterministic) and score the repeats alike.
@@ -608,7 +665,7 @@ def _fit_seeds(fitter: _CylinderFitter, seeds: list, colour_only: bool = True) -
     for members, start in seeds:
         key = members.tobytes() if start is None else None
         if key is None or key not in fitted:
-            cyl = fitter.refine(members, start, colour_only=colour_only)
+            cyl = fitter.refine(members, start, colour_only=colour_only, on_seed=on_seed)
             support = None if cyl is None else fitter.accept(cyl)
             outcome = None if support is None else (len(support), cyl, support)
             if key is not None:

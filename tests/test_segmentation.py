@@ -1,9 +1,11 @@
 """Geometric segmentation internals (frontends.segmentation): the fitter's subsets, the
-hypotheses' support, the circle fit and the valve regions (seeded, synthetic)."""
+hypotheses' support, the circle fit, the valve regions and the frame's measured stereo noise
+(seeded, synthetic)."""
 
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from frontends.config import StereoConfig
 from frontends.segmentation import (
@@ -11,7 +13,9 @@ from frontends.segmentation import (
     _CylinderFitter,
     _fit_circle,
     estimate_normals,
+    find_pipes,
     label_shells,
+    measured_disparity_noise,
     valve_regions,
 )
 
@@ -142,3 +146,69 @@ def test_a_rock_beside_a_valve_leaves_the_valve_alone():
     cloud, cyl = _pipe_with_tops([valve, rock], r, depth)
     regions = valve_regions(cloud, label_shells(cloud, [cyl], CFG), [cyl], CFG)
     assert [len(region) for region in regions] == [len(valve)]
+
+
+def _ray_quadric(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """Nearer root of a t^2 + b t + c = 0 per ray (inf where the ray misses)."""
+    disc = b**2 - 4.0 * a * c
+    return np.where(disc > 0.0, (-b - np.sqrt(np.maximum(disc, 0.0))) / (2.0 * a), np.inf)
+
+
+def _stereo_frame(rng: np.random.Generator, noise_px: float, pipe_radius: float | None,
+                  rocks: int) -> np.ndarray:
+    """A stereo cloud in image order (rows of every 4th pixel, the rig of ``CFG``): a seabed
+    plane 1.6 m ahead, tilted 8.5 degrees, with half-sunk spherical rocks and optionally an
+    uncoloured pipe lying on it; ``noise_px`` of disparity noise."""
+    f, fb = CFG.focal_px, CFG.focal_px * CFG.baseline_m
+    u, v = np.meshgrid(np.arange(-320, 320, 4), np.arange(-240, 240, 4))
+    rays = np.column_stack((u.ravel() / f, v.ravel() / f, np.ones(u.size)))
+    normal = np.array([0.0, -0.15, -1.0]) / np.linalg.norm([0.0, -0.15, -1.0])
+    ground = np.array([0.0, 0.0, 1.6])
+    depth = (ground @ normal) / (rays @ normal)
+    ray2 = np.einsum("ij,ij->i", rays, rays)
+    for _ in range(rocks):
+        centre = ground + np.array([rng.uniform(-0.6, 0.6), rng.uniform(-0.45, 0.45), 0.0])
+        centre -= ((centre - ground) @ normal) * normal
+        radius = rng.uniform(0.05, 0.15)
+        depth = np.minimum(depth, _ray_quadric(ray2, -2.0 * rays @ centre,
+                                               centre @ centre - radius**2))
+    if pipe_radius is not None:
+        axis = np.array([1.0, 0.2, 0.0]) - 0.2 * normal[1] * normal
+        axis /= np.linalg.norm(axis)
+        centre = ground + pipe_radius * normal
+        across = rays - np.outer(rays @ axis, axis)  # the rays square to the axis
+        off = centre - (centre @ axis) * axis
+        depth = np.minimum(depth, _ray_quadric(
+            np.einsum("ij,ij->i", across, across), -2.0 * across @ off,
+            off @ off - pipe_radius**2))
+    disparity = fb / depth + rng.normal(0.0, noise_px, len(depth))
+    return (rays * (fb / disparity)[:, None]).astype(np.float32)
+
+
+def test_measured_disparity_noise_tracks_the_frame():
+    for noise_px in (0.25, 0.45):
+        xyz = _stereo_frame(np.random.default_rng(6), noise_px, 0.065, rocks=6)
+        assert abs(measured_disparity_noise(xyz, CFG) - noise_px) < 0.1 * noise_px
+    # Out of image order there are no row triples to measure on.
+    assert measured_disparity_noise(np.random.default_rng(7).permutation(xyz), CFG) is None
+
+
+def test_noisy_frame_keeps_its_uncoloured_pipe_and_rejects_rocks():
+    # At 0.45 px of disparity noise (the config's is 0.25) the PCA normals of a pipe at 1.6 m
+    # err by more than the clean-cylinder limit at the nominal noise.
+    rng = np.random.default_rng(8)
+    (pipe,) = find_pipes(_stereo_frame(rng, 0.45, 0.065, rocks=6), None, CFG)
+    assert abs(pipe.radius - 0.065) < 0.015
+    assert find_pipes(_stereo_frame(rng, 0.45, None, rocks=12), None, CFG) == []
+
+
+def test_a_remnant_seed_keeps_its_own_run_on_the_axis_line():
+    # A tee's branch fitted off its trunk: its axis line runs on over a longer, unrelated
+    # stretch (a ridge, another pipe) beyond a gap; the branch's run is where its seed is.
+    xyz = _seabed_and_pipe(np.random.default_rng(9)).astype(np.float32)
+    fitter = _CylinderFitter(xyz, estimate_normals(xyz, CFG.normal_knn),
+                             np.zeros(len(xyz), bool), CFG)
+    t = np.r_[np.arange(0.0, 0.3, 0.01), np.arange(0.5, 1.5, 0.01)]
+    seed = t < 0.2
+    assert fitter.longest_run(t) == pytest.approx((0.5, 1.49))
+    assert fitter.longest_run(t, seed) == pytest.approx((0.0, 0.29))
