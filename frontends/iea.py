@@ -1006,7 +1006,7 @@ def extract(
         # valve and the body's flanks pipe or nothing, and a model fitted to the labelled
         # top alone sits too high; the labelled points must explain it (``support``). The
         # type is read from the cloud below: the models differ only in a short port stub.
-        near = np.flatnonzero(from_centre < max(steal, MODEL_REACH * diameter))
+        near = np.flatnonzero(from_centre < max(cfg.steal_radius_m, MODEL_REACH * diameter))
         if not len(near):
             continue  # a ring-shaped cluster with nothing near its centroid: no valve body
         _, transform, fitness, rmse = register_valve(xyz[near], up, diameter, cfg, xyz[members],

@@ -814,9 +814,10 @@ def valve_regions(xyz: np.ndarray, labels: np.ndarray, cylinders: list[Cylinder]
             whole = np.concatenate(group)
             if _is_valve(xyz[whole], cyl, cylinders, cfg):
                 found = [whole]
+            elif len(group) > 1:
+                found = [p for p in group if _is_valve(xyz[p], cyl, cylinders, cfg)]
             else:
-                found = [p for p in group if len(group) > 1 and _is_valve(xyz[p], cyl,
-                                                                           cylinders, cfg)]
+                found = []
             for region in found:
                 regions.append(region)
                 free[region] = False
