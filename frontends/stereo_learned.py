@@ -127,22 +127,29 @@ def confirm_with_geometry(xyz: np.ndarray, rgb: np.ndarray | None, labels: np.nd
                           cfg: StereoConfig) -> Segmentation:
     """The network's labels checked by the geometry (the ``both`` mode).
 
-    Pipes: a pipe instance stays when cylinders that pass the geometric segmentation's tests
-    (``_CylinderFitter.accept``) fit most of the patches around a few of its points (a patch,
-    not the whole instance: an instance with an elbow or a tee is no one cylinder), or when
-    the shells of those that fit hold most of its points.
-    Valves, against the confirmed cylinders as ``segmentation.valve_regions`` judges them: a
-    network valve cluster standing out of a confirmed pipe stays; one that does not but lies
-    within ``valve_pipe_search_m`` of a confirmed pipe is pipe (the network calls fittings and
-    wide pipes seen close valves); any other is background. Clusters standing out of a
-    confirmed pipe as valves do become valve (the network often calls a valve body pipe).
-    The cylinders that fitted are returned for the IEA's radii and axes."""
+    Pipes: a pipe instance stays when a cylinder that passes the geometric segmentation's
+    tests (``_CylinderFitter.accept``) fits one of the patches around a few of its points (a
+    patch, not the whole instance: an instance with an elbow or a tee is no one cylinder). The
+    network's pipe label is a cue as a pipe's colour is: it relaxes the clean-cylinder tests
+    and the circles are fitted to the network's pipe points (a rock the network calls pipe
+    still fails the physical tests: radius, length, an empty inside, standing out of the
+    ground, the arc and the support along the run).
+    Valves, against the confirmed cylinders: a network valve cluster standing out of a
+    confirmed pipe as ``segmentation.valve_regions`` judges it stays; one that does not but
+    lies within ``valve_pipe_search_m`` of a confirmed pipe stays when the whole cluster is a
+    valve on one of them (``segmentation._is_valve``; valve_regions sees only the points
+    above the pipe's top, not the body beside it), else it is background (the network calls
+    fittings and wide pipes seen close valves; as pipe they would join the runs either side);
+    any other is background. Clusters standing out of a confirmed pipe as valves do become
+    valve (the network often calls a valve body pipe). The cylinders that fitted are returned
+    for the IEA's radii and axes."""
     from frontends.iea import region_grow
     from frontends.segmentation import (
         PIPE,
         VALVE,
         _colour_regions,
         _CylinderFitter,
+        _is_valve,
         downsample,
         label_shells,
         patches,
@@ -152,11 +159,13 @@ def confirm_with_geometry(xyz: np.ndarray, rgb: np.ndarray | None, labels: np.nd
     labels = labels.copy()
     keep = downsample(xyz, cfg.seg_voxel_m)
     pts, sub_labels = xyz[keep], labels[keep]
-    # Colour support relaxes the clean-cylinder tests, as in the geometric segmentation.
+    # Colour support relaxes the clean-cylinder tests, as in the geometric segmentation; so
+    # does the network's pipe label.
     salient = np.zeros(len(pts), bool)
     if rgb is not None and cfg.use_colour_hypotheses:
         for region in _colour_regions(pts, rgb[keep], cfg):
             salient[region] = True
+    salient |= sub_labels == PIPE
     fitter = _CylinderFitter(pts, estimate_normals(pts, cfg.normal_knn), salient, cfg)
     tree = cKDTree(pts)
     rng = np.random.default_rng(cfg.seed)
@@ -168,10 +177,9 @@ def confirm_with_geometry(xyz: np.ndarray, rgb: np.ndarray | None, labels: np.nd
             cylinder = fitter.refine(local) if len(local) >= cfg.min_pipe_points else None
             if cylinder is not None and fitter.accept(cylinder) is not None:
                 fits.append(cylinder)
-        # Most patches fit, or the cylinders that fitted explain most of the instance (the
-        # network's pipe can hold a valve or a fitting, whose patches no cylinder fits).
-        if 2 * len(fits) >= len(pieces) or (fits and 2 * np.sum(
-                label_shells(pts[members], fits, cfg) == PIPE) >= len(members)):
+        # One patch that fits is enough: the network's pipe can hold a valve, a fitting or a
+        # stretch of thin pipe at range, whose patches no cylinder passing the tests fits.
+        if fits:
             confirmed[members] = True
             cylinders += fits
     # Labels back to every point from its voxel's representative.
@@ -189,7 +197,10 @@ def confirm_with_geometry(xyz: np.ndarray, rgb: np.ndarray | None, labels: np.nd
     for members in region_grow(xyz, np.flatnonzero(valve), cfg, 1):
         if standing[members].any():
             labels[members] = VALVE
-        elif np.min(pipe_near[members]) <= cfg.valve_pipe_search_m:
-            labels[members] = PIPE
+        elif np.min(pipe_near[members]) <= cfg.valve_pipe_search_m and any(
+                _is_valve(xyz[members], cylinder, cylinders, cfg) for cylinder in cylinders):
+            labels[members] = VALVE
+        else:
+            labels[members] = shells[members]
     labels[standing] = VALVE
     return Segmentation(labels, cylinders)

@@ -151,6 +151,41 @@ def test_geometry_drops_a_flat_patch_called_pipe():
     assert confirmed.cylinders and all(abs(c.radius - 0.03) < 0.01 for c in confirmed.cylinders)
 
 
+
+def test_geometry_keeps_a_noisy_pipe_the_network_calls_pipe():
+    rng = np.random.default_rng(11)
+    xyz, truth = _pipe_scene(rng)
+    pipe = np.flatnonzero(truth == PIPE)
+    # Stereo smear of 6 mm on the pipe's surface (3x the range noise at 1.6 m): no clean
+    # cylinder without a cue, but the network's label is one, as a pipe's colour is.
+    centre = np.array([0.3, 1.57])
+    rel = xyz[pipe, 1:] - centre
+    radius = np.linalg.norm(rel, axis=1, keepdims=True)
+    xyz[pipe, 1:] = centre + rel / radius * (radius + rng.normal(0, 0.006, radius.shape))
+    confirmed = confirm_with_geometry(xyz, None, truth.copy(), CFG)
+    assert np.all(confirmed.labels[pipe] == PIPE)
+    assert confirmed.cylinders
+
+
+def test_geometry_keeps_a_valve_whose_top_is_its_lever_aside():
+    rng = np.random.default_rng(7)
+    xyz, truth = _pipe_scene(rng)
+    keep = (truth != PIPE) | (np.abs(xyz[:, 0]) > 0.05)
+    xyz, truth = xyz[keep], truth[keep]
+    # A valve body barely higher than the 6 cm pipe (its top 0.5 cm over the pipe's) and a
+    # lever standing off to one side: only the lever stands out of the pipe's shell, off the
+    # axis, so segmentation.valve_regions finds no valve; the network's whole cluster is one.
+    body = np.concatenate([
+        rng.uniform([-0.05, 0.26, 1.535], [0.05, 0.34, 1.535], (500, 3)),
+        rng.uniform([-0.05, 0.26, 1.535], [0.05, 0.26, 1.60], (250, 3)),
+        rng.uniform([-0.05, 0.34, 1.535], [0.05, 0.34, 1.60], (250, 3))])
+    lever = rng.uniform([-0.01, 0.34, 1.50], [0.01, 0.44, 1.51], (80, 3))
+    xyz = np.concatenate([xyz, body, lever])
+    truth = np.r_[truth, np.full(len(body) + len(lever), VALVE)].astype(np.uint8)
+    confirmed = confirm_with_geometry(xyz, None, truth.copy(), CFG).labels
+    assert np.all(confirmed[truth == VALVE] == VALVE)
+    assert np.mean(confirmed[truth == PIPE] == PIPE) > 0.95
+
 def _tee_scene(rng, wide=0.2, narrow=0.06, depth=1.5):
     """True-labelled points of a tee seen from above: a wide pipe along x from -0.6 to 0.6 m,
     the simulator's socket fitting at the node (x = 0: a ball 0.62 wide diameters across and a
