@@ -195,12 +195,11 @@ def confirm_with_geometry(xyz: np.ndarray, rgb: np.ndarray | None, labels: np.nd
     if confirmed.any() and valve.any():
         pipe_near[valve], _ = cKDTree(pts[confirmed]).query(xyz[valve])
     for members in region_grow(xyz, np.flatnonzero(valve), cfg, 1):
-        if standing[members].any():
-            labels[members] = VALVE
-        elif np.min(pipe_near[members]) <= cfg.valve_pipe_search_m and any(
-                _is_valve(xyz[members], cylinder, cylinders, cfg) for cylinder in cylinders):
+        on_pipe = np.min(pipe_near[members]) <= cfg.valve_pipe_search_m
+        if standing[members].any() or (on_pipe and any(
+                _is_valve(xyz[members], cylinder, cylinders, cfg) for cylinder in cylinders)):
             labels[members] = VALVE
         else:
-            labels[members] = shells[members]
+            labels[members] = shells[members]  # its points on a confirmed pipe's shell: pipe
     labels[standing] = VALVE
     return Segmentation(labels, cylinders)
