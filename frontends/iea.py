@@ -51,8 +51,6 @@ from typing import NamedTuple
 
 import numpy as np
 from scipy import ndimage
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from frontends.config import StereoConfig
@@ -64,6 +62,7 @@ from frontends.segmentation import (
     _cross,
     _fit_circle,
     downsample,
+    radius_components,
     shell_tolerance,
 )
 from frontends.skeleton import bends, flatten, prune, skeleton_chains, thin
@@ -165,12 +164,7 @@ def region_grow(xyz: np.ndarray, idx: np.ndarray, cfg: StereoConfig, min_points:
         return []
     voxel = cfg.grow_radius_m / 4.0
     reps, inverse = downsample(xyz[idx], voxel, return_inverse=True)
-    centres = xyz[idx][reps]
-    pairs = cKDTree(centres).query_pairs(cfg.grow_radius_m, output_type="ndarray")
-    n = len(centres)
-    graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
-    _, label = connected_components(graph, directed=False)
-    point_label = label[inverse]
+    point_label = radius_components(xyz[idx][reps], cfg.grow_radius_m)[inverse]
     counts = np.bincount(point_label)
     return [idx[point_label == k] for k in np.flatnonzero(counts >= min_points)]
 
@@ -373,7 +367,7 @@ def pipe_runs(xyz: np.ndarray, members: np.ndarray, instance: int, cfg: StereoCo
             # The run's points: those under its pixels (its width around the chain), short of
             # an elbow cut (the pixels there reach round the corner into the next run).
             near = tree.query_ball_point(chain[a:b + 1], r=cfg.closing_size, return_sorted=False)
-            idx = np.unique(np.concatenate([np.asarray(n, int) for n in near]))
+            idx = np.unique(np.fromiter(itertools.chain.from_iterable(near), int))
             along = (pts[idx] - chain3d[a]) @ direction
             inside = np.ones(len(idx), bool)
             if a > 0:
@@ -507,10 +501,7 @@ def _merge_points(points: list[np.ndarray], radius: float, return_labels: bool =
     if not points:
         return []
     array = np.asarray(points)
-    pairs = cKDTree(array).query_pairs(radius, output_type="ndarray")
-    n = len(array)
-    graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
-    _, label = connected_components(graph, directed=False)
+    label = radius_components(array, radius)
     if return_labels:
         return label
     return [array[label == k].mean(0) for k in range(label.max() + 1)]
@@ -930,9 +921,10 @@ def _off_valves(point: np.ndarray, valves: list[Valve3D]) -> bool:
 def _instance_cylinder(points: np.ndarray, cylinders: Sequence[Cylinder], cfg) -> Cylinder | None:
     """The segmentation cylinder holding most (over half) of an instance's points, if any."""
     best, found = 0, None
+    tol = shell_tolerance(points, cfg)
     for cyl in cylinders:
         dist, _ = cyl.axis_distance(points)
-        count = int(np.sum(np.abs(dist - cyl.radius) < shell_tolerance(points, cfg)))
+        count = int(np.sum(np.abs(dist - cyl.radius) < tol))
         if count > max(best, len(points) // 2):
             best, found = count, cyl
     return found

@@ -33,6 +33,7 @@ Labels: 0 background, 1 pipe, 2 valve (the classes of seed 000).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from scipy import ndimage
@@ -69,6 +70,22 @@ class Cylinder:
         return np.linalg.norm(rel - t[:, None] * self.direction, axis=1), t
 
 
+class AxisFrame(NamedTuple):
+    """Where the points of a cloud lie from a cylinder's axis (:func:`axis_frames`)."""
+
+    dist: np.ndarray  # (N,) distance to the axis line, m
+    t: np.ndarray  # (N,) position along it (``Cylinder.axis_distance``)
+    height: np.ndarray  # (N,) above the axis towards the sensor (``Cylinder.toward_sensor``)
+
+
+def axis_frames(xyz: np.ndarray, cylinders: list[Cylinder]) -> list[AxisFrame]:
+    """The :class:`AxisFrame` of every cylinder over the points ``xyz``: the shell, valve and
+    fitting labels of one cloud all ask for them (one pass over the cloud a cylinder, not
+    three)."""
+    return [AxisFrame(*cyl.axis_distance(xyz), (xyz - cyl.point) @ cyl.toward_sensor())
+            for cyl in cylinders]
+
+
 @dataclass(frozen=True)
 class Segmentation:
     """Per-point labels of a cloud and the pipe cylinders that produced them."""
@@ -77,17 +94,25 @@ class Segmentation:
     cylinders: list[Cylinder]
 
 
+def column_bounds(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(min, max) of every column of a (N, K) array, column by column: numpy reduces a narrow
+    array along axis 0 an order of magnitude slower (exact either way)."""
+    columns = range(a.shape[1])
+    return np.array([a[:, k].min() for k in columns]), np.array([a[:, k].max() for k in columns])
+
+
 def downsample(xyz: np.ndarray, voxel_m: float, return_inverse: bool = False):
     """Indices of one point per occupied voxel (the first in the array), for speed on dense
     clouds; with ``return_inverse`` also the voxel (index into the result) of every point."""
     keys = np.floor(xyz / voxel_m).astype(np.int64)
-    keys -= keys.min(0)
-    dims = keys.max(0) + 1
+    lo, hi = column_bounds(keys)
+    keys -= lo
+    dims = hi - lo + 1
     flat = (keys[:, 0] * dims[1] + keys[:, 1]) * dims[2] + keys[:, 2]
+    if not return_inverse:
+        return np.unique(flat, return_index=True)[1]  # the inverse costs a scatter more
     _, first, inverse = np.unique(flat, return_index=True, return_inverse=True)
-    if return_inverse:
-        return first, inverse.reshape(-1)
-    return first
+    return first, inverse.reshape(-1)
 
 
 def estimate_normals(xyz: np.ndarray, knn: int) -> np.ndarray:
@@ -147,6 +172,10 @@ def _basis(direction: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return u, _cross(direction, u)
 
 
+# The tiny ridge of ``_fit_circle``'s normal equations (keeps a degenerate sample solvable).
+_RIDGE = 1e-12 * np.eye(3)
+
+
 def _fit_circle(
     q: np.ndarray, r_min: float, r_max: float, init: tuple[np.ndarray, float] | None = None
 ) -> tuple[np.ndarray, float]:
@@ -161,17 +190,18 @@ def _fit_circle(
         a[:, :2] = -2.0 * q
         (cx, cy, c0), *_ = np.linalg.lstsq(-a, (q**2).sum(1), rcond=None)
         init = (np.array([cx, cy]), np.sqrt(max(c0 + cx**2 + cy**2, 0.0)))
+    # Scalars clipped by min / max (np.clip's overhead on a scalar is most of a step's).
     centre = np.asarray(init[0], float)
-    radius = float(np.clip(init[1], r_min, r_max))
+    radius = min(max(float(init[1]), r_min), r_max)
     for _ in range(5):
-        diff = q - centre
-        dist = np.maximum(np.sqrt(np.einsum("ij,ij->i", diff, diff)), 1e-9)
-        np.divide(-diff, dist[:, None], out=a[:, :2])
-        # The 3x3 normal equations (the same step as lstsq, at a fraction of its overhead; the
-        # tiny ridge keeps a degenerate sample solvable).
-        step = np.linalg.solve(a.T @ a + 1e-12 * np.eye(3), a.T @ (radius - dist))
+        towards = centre - q  # the Jacobian's rows point this way: no negation pass
+        dist = np.sqrt(np.einsum("ij,ij->i", towards, towards))
+        np.maximum(dist, 1e-9, out=dist)
+        np.divide(towards, dist[:, None], out=a[:, :2])
+        # The 3x3 normal equations (the same step as lstsq, at a fraction of its overhead).
+        step = np.linalg.solve(a.T @ a + _RIDGE, a.T @ (radius - dist))
         centre = centre + step[:2]
-        radius = float(np.clip(radius + step[2], r_min, r_max))
+        radius = min(max(radius + float(step[2]), r_min), r_max)
         if abs(step[0]) + abs(step[1]) + abs(step[2]) < 1e-6:
             break  # converged to well under the noise
     return centre, radius
@@ -202,10 +232,12 @@ class _CylinderFitter:
         self.norm2 = np.einsum("ij,ij->i", self.xyz64, self.xyz64)
         self.range_m = np.sqrt(self.norm2)
 
-    def subset(self, idx: np.ndarray) -> _CylinderFitter:
+    def subset(self, idx: np.ndarray, only: tuple[str, ...] | None = None) -> _CylinderFitter:
         """A fitter of the points ``idx`` alone: every per-point attribute (an array with a row
         a point, or a tuple of them) sliced from this one's rather than computed again (refine
-        takes a subset each call), every other attribute shared."""
+        takes a subset each call), every other attribute shared. With ``only``, the per-point
+        attributes named there alone are kept (the rest left out: slicing them is most of the
+        cost)."""
         if np.asarray(idx).dtype == bool:
             idx = np.flatnonzero(idx)  # one pass over the mask, not one an array
         n = len(self.xyz)
@@ -215,11 +247,15 @@ class _CylinderFitter:
 
         sub = object.__new__(_CylinderFitter)
         for name, value in vars(self).items():
+            wanted = only is None or name in only
             if per_point(value):
-                value = value[idx]
+                if wanted:
+                    setattr(sub, name, value[idx])
             elif isinstance(value, tuple) and value and all(map(per_point, value)):
-                value = tuple(v[idx] for v in value)
-            setattr(sub, name, value)
+                if wanted:
+                    setattr(sub, name, tuple(v[idx] for v in value))
+            else:
+                setattr(sub, name, value)  # shared
         return sub
 
     def shell(self, point, direction, radius, thin_flanks: bool = True
@@ -250,8 +286,8 @@ class _CylinderFitter:
         order = np.argsort(t)
         ts = t[order]
         breaks = np.flatnonzero(np.diff(ts) > self.cfg.max_gap_m)
-        starts = np.r_[0, breaks + 1]
-        ends = np.r_[breaks, len(ts) - 1]
+        starts = np.concatenate(([0], breaks + 1))  # (np.r_ costs several times more)
+        ends = np.append(breaks, len(ts) - 1)
         score = ts[ends] - ts[starts]
         if seed is not None and seed.any():
             # Seed points first; the length (scaled under one point) breaks ties.
@@ -329,8 +365,10 @@ class _CylinderFitter:
         # only move points at the edge of the reach, a wide margin around any shell.)
         along = self.xyz64 @ direction - line_point @ direction
         rel2 = self.norm2 - 2.0 * (self.xyz64 @ line_point) + line_point @ line_point
-        near = rel2 - along**2 < reach**2
-        sub = self.subset(near)
+        near = np.flatnonzero(rel2 - along**2 < reach**2)
+        # The iterations' shells need the near points' geometry (and colour) alone; the few
+        # points each one keeps are read from this fitter.
+        sub = self.subset(near, ("xyz64", "norm2", "tol", "salient"))
         seed = None
         if on_seed:
             seed = np.zeros(len(self.xyz), bool)
@@ -360,9 +398,10 @@ class _CylinderFitter:
                 on_pipe = keep & sub.salient
                 if on_pipe.sum() >= self.cfg.min_pipe_points:
                     keep = on_pipe
-            pts = sub.xyz[keep]
+            kept = near[keep]
+            pts = self.xyz[kept]
             # Axis direction from the axis points p - r n of the shell (robust for short runs).
-            axis_pts = pts - radius * sub.normals[keep]
+            axis_pts = pts - radius * self.normals[kept]
             centroid = pts.mean(0)
             new_dir = np.linalg.svd(axis_pts - axis_pts.mean(0), full_matrices=False)[2][0]
             direction = new_dir if abs(new_dir @ direction) > np.cos(np.radians(20)) else direction
@@ -439,7 +478,9 @@ def _colour_regions(xyz: np.ndarray, rgb: np.ndarray, cfg: StereoConfig) -> list
     spread = np.linalg.norm(dev, axis=1)
     cov = np.cov(dev[spread < np.percentile(spread, 90)].T)  # the frame's own colours
     d2 = np.einsum("ij,jk,ik->i", dev, np.linalg.inv(cov + 1e-9 * np.eye(2)), dev)
-    salient = np.flatnonzero((d2 > cfg.colour_sigma**2) & (rgb.max(1) > 0.15))
+    # The brightest channel column by column (numpy's max along a 3-wide axis is ~50x slower).
+    brightest = np.maximum(np.maximum(rgb[:, 0], rgb[:, 1]), rgb[:, 2])
+    salient = np.flatnonzero((d2 > cfg.colour_sigma**2) & (brightest > 0.15))
     return _components(xyz, salient, cfg.grow_radius_m, cfg.min_pipe_points)
 
 
@@ -449,8 +490,9 @@ def height_above_ground(xyz: np.ndarray, cfg: StereoConfig) -> np.ndarray:
     ``raised_window_cells``) minus the point's depth, m."""
     cell = cfg.raised_cell_m
     ij = np.floor(xyz[:, :2] / cell).astype(int)
-    ij -= ij.min(0)
-    shape = tuple(ij.max(0) + 1)
+    lo, hi = column_bounds(ij)
+    ij -= lo
+    shape = tuple(hi - lo + 1)
     flat = ij[:, 0] * shape[1] + ij[:, 1]
     # Per-cell medians at once: points sorted by cell, then depth; the middle one (the mean of
     # the middle two) of each cell's run.
@@ -482,14 +524,22 @@ def _raised_regions(xyz: np.ndarray, cfg: StereoConfig) -> list[np.ndarray]:
     return sorted(regions, key=len, reverse=True)[: cfg.raised_seeds]
 
 
+def radius_components(points: np.ndarray, radius: float) -> np.ndarray:
+    """Connected-component label (N,) of every point, points closer than ``radius`` joined;
+    components numbered in the order of their first points."""
+    # The tree only lists the pairs, whose order the components do not depend on: an
+    # unbalanced (sliding midpoint) one builds and answers faster.
+    pairs = cKDTree(points, balanced_tree=False).query_pairs(radius, output_type="ndarray")
+    n = len(points)
+    graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
+    return connected_components(graph, directed=False)[1]
+
+
 def _components(xyz: np.ndarray, idx: np.ndarray, radius: float, min_size: int) -> list[np.ndarray]:
     """Connected components (points closer than ``radius``) of ``xyz[idx]`` with >= min_size."""
     if len(idx) < min_size:
         return []
-    pairs = cKDTree(xyz[idx]).query_pairs(radius, output_type="ndarray")
-    n = len(idx)
-    graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
-    _, label = connected_components(graph, directed=False)
+    label = radius_components(xyz[idx], radius)
     counts = np.bincount(label)
     return [idx[label == k] for k in np.flatnonzero(counts >= min_size)]
 
@@ -599,7 +649,10 @@ def find_pipes(xyz: np.ndarray, rgb: np.ndarray | None, cfg: StereoConfig) -> li
     measured = measured_disparity_noise(xyz, cfg)
     ratio = 1.0 if measured is None else max(1.0, measured / cfg.disparity_noise_px)
     fitter = _CylinderFitter(pts, estimate_normals(pts, cfg.normal_knn), salient, cfg, ratio)
-    tree = cKDTree(pts)  # one tree for the patches and the pair partners
+    # One tree for the patches and the pair partners; unbalanced (sliding midpoint) builds in
+    # three quarters of the time and answers these queries as fast, with the same answers
+    # (nearest points and sorted balls).
+    tree = cKDTree(pts, balanced_tree=False)
     if rgb is not None and cfg.use_colour_hypotheses:
         # A region of pipe colour can hold a tee, an elbow or a valve, which no one cylinder
         # fits: local patches of it can be straight pipe.
@@ -703,18 +756,19 @@ def _reach_radii(xyz: np.ndarray, cylinders: list[Cylinder]) -> np.ndarray:
     return reach
 
 
-def label_shells(xyz: np.ndarray, cylinders: list[Cylinder], cfg: StereoConfig) -> np.ndarray:
+def label_shells(xyz: np.ndarray, cylinders: list[Cylinder], cfg: StereoConfig,
+                 frames: list[AxisFrame] | None = None) -> np.ndarray:
     """Labels (N,) uint8: PIPE on the shell of any of the ``cylinders`` over its run, else
-    BACKGROUND."""
+    BACKGROUND; ``frames`` the cylinders' :func:`axis_frames` over ``xyz`` when the caller
+    has them."""
     labels = np.zeros(len(xyz), np.uint8)
     noise2 = ray_noise(xyz, cfg)
     xyz64 = np.asarray(xyz, np.float64)
     range_m = np.linalg.norm(xyz64, axis=1)
-    for cyl in cylinders:
-        rel = xyz64 - cyl.point
-        t = rel @ cyl.direction
-        radial = rel - t[:, None] * cyl.direction
-        dist = np.maximum(np.linalg.norm(radial, axis=1), 1e-12)
+    for k, cyl in enumerate(cylinders):
+        dist, t = cyl.axis_distance(xyz) if frames is None else (frames[k].dist, frames[k].t)
+        radial = xyz64 - cyl.point - t[:, None] * cyl.direction
+        dist = np.maximum(dist, 1e-12)
         cos_ray = np.einsum("ij,ij->i", radial, xyz64) / (dist * range_m)
         along = (t >= cyl.t_range[0]) & (t <= cyl.t_range[1])
         labels[along & (np.abs(dist - cyl.radius) < shell_halfwidth(cos_ray, noise2, cfg))] = PIPE
@@ -791,21 +845,21 @@ def _is_valve(points: np.ndarray, cyl: Cylinder, cylinders: list[Cylinder],
 
 
 def valve_regions(xyz: np.ndarray, labels: np.ndarray, cylinders: list[Cylinder],
-                  cfg: StereoConfig) -> list[np.ndarray]:
+                  cfg: StereoConfig, frames: list[AxisFrame] | None = None
+                  ) -> list[np.ndarray]:
     """Clusters (point indices) of the BACKGROUND points of ``labels`` that are valves on the
     ``cylinders`` (:func:`_is_valve`); the pieces of one valve together (:func:`_valve_groups`),
     or, when a group is no valve (a rock beside the valve joined it), its pieces one by one.
-    A point joins one valve at most."""
+    A point joins one valve at most. ``frames``: see :func:`label_shells`."""
     tol = shell_tolerance(xyz, cfg)
     free = labels == BACKGROUND
     regions = []
-    for cyl in cylinders:
-        dist, t = cyl.axis_distance(xyz)
+    for cyl, (dist, t, height) in zip(cylinders, frames or axis_frames(xyz, cylinders),
+                                      strict=True):
         # Valve candidates: above the pipe's top (towards the sensor, square to the axis) and
         # within a valve's reach of the axis; valve bodies, stems and handles all are.
         reach = cfg.valve_reach_radii * cyl.radius
         near_run = (t >= cyl.t_range[0] - reach) & (t <= cyl.t_range[1] + reach)
-        height = (xyz - cyl.point) @ cyl.toward_sensor()
         attached = near_run & (height > cyl.radius + tol) & (dist < reach)
         candidates = np.flatnonzero(attached & free)
         pieces = _components(xyz, candidates, cfg.grow_radius_m, cfg.min_valve_points)
@@ -827,24 +881,26 @@ def valve_regions(xyz: np.ndarray, labels: np.ndarray, cylinders: list[Cylinder]
 def segment_geometric(cloud: Cloud, cfg: StereoConfig) -> Segmentation:
     """Label every point of ``cloud`` as background, pipe or valve (see the module docstring)."""
     cylinders = find_pipes(cloud.xyz, cloud.rgb, cfg)
-    labels = label_shells(cloud.xyz, cylinders, cfg)
-    for region in valve_regions(cloud.xyz, labels, cylinders, cfg):
+    frames = axis_frames(cloud.xyz, cylinders)
+    labels = label_shells(cloud.xyz, cylinders, cfg, frames)
+    for region in valve_regions(cloud.xyz, labels, cylinders, cfg, frames):
         labels[region] = VALVE
-    labels[fitting_points(cloud.xyz, labels, cylinders, cfg)] = PIPE
+    labels[fitting_points(cloud.xyz, labels, cylinders, cfg, frames)] = PIPE
     return Segmentation(labels, cylinders)
 
 
 def fitting_points(xyz: np.ndarray, labels: np.ndarray, cylinders: list[Cylinder],
-                   cfg: StereoConfig) -> np.ndarray:
+                   cfg: StereoConfig, frames: list[AxisFrame] | None = None) -> np.ndarray:
     """Indices of the BACKGROUND points of ``labels`` on the fittings of the ``cylinders``:
     the sensor-facing half of a socket up to ``fitting_radii`` pipe radii from an axis, along
     the run and as far past its ends. Elbow and tee sockets are wider than the pipe, off its
-    shell; seed 000 labels them pipe, and without them an L or a T falls apart into runs."""
+    shell; seed 000 labels them pipe, and without them an L or a T falls apart into runs.
+    ``frames``: see :func:`label_shells`."""
     tol = shell_tolerance(xyz, cfg)
     found = np.zeros(len(xyz), bool)
-    for cyl in cylinders:
-        dist, t = cyl.axis_distance(xyz)
+    for cyl, (dist, t, height) in zip(cylinders, frames or axis_frames(xyz, cylinders),
+                                      strict=True):
         reach = cfg.fitting_radii * cyl.radius
         along = (t >= cyl.t_range[0] - reach) & (t <= cyl.t_range[1] + reach)
-        found |= along & (dist < reach + tol) & ((xyz - cyl.point) @ cyl.toward_sensor() > 0.0)
+        found |= along & (dist < reach + tol) & (height > 0.0)
     return np.flatnonzero(found & (labels == BACKGROUND))

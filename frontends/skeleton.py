@@ -60,9 +60,11 @@ def prune(skeleton: np.ndarray, length: int) -> np.ndarray:
     stripped = skeleton.copy()
     for _ in range(length):
         stripped &= ~ends(stripped)
-    grown = ends(stripped)
-    for _ in range(length):
-        grown = ndimage.binary_dilation(grown, kernel.astype(bool)) & skeleton
+    # The ``length`` regrowing dilations in one call, each kept on the skeleton (``mask``:
+    # pixels off it stay off). ``iterations=0`` would mean until nothing changes; with
+    # ``length`` 0 nothing was stripped, and one dilation adds nothing.
+    grown = ndimage.binary_dilation(ends(stripped), kernel.astype(bool),
+                                    iterations=max(length, 1), mask=skeleton)
     return stripped | grown
 
 

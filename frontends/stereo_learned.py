@@ -150,6 +150,7 @@ def confirm_with_geometry(xyz: np.ndarray, rgb: np.ndarray | None, labels: np.nd
         _colour_regions,
         _CylinderFitter,
         _is_valve,
+        axis_frames,
         downsample,
         label_shells,
         patches,
@@ -185,11 +186,12 @@ def confirm_with_geometry(xyz: np.ndarray, rgb: np.ndarray | None, labels: np.nd
     # Labels back to every point from its voxel's representative.
     _, nearest = tree.query(xyz)
     labels[(labels == PIPE) & ~confirmed[nearest]] = 0
-    shells = label_shells(xyz, cylinders, cfg)
+    frames = axis_frames(xyz, cylinders)
+    shells = label_shells(xyz, cylinders, cfg, frames)
     valve = labels == VALVE
     labels[valve] = 0
     standing = np.zeros(len(xyz), bool)
-    for region in valve_regions(xyz, shells, cylinders, cfg):
+    for region in valve_regions(xyz, shells, cylinders, cfg, frames):
         standing[region] = True
     pipe_near = np.full(len(xyz), np.inf)
     if confirmed.any() and valve.any():
