@@ -13,6 +13,13 @@ a repainted pipe, range jitter, holes and speckle. The test split draws its worl
 seeds and its appearance from shifted ranges (noisier, other sheet colours), as seed 000's
 T_EXTRA is unseen layouts, backgrounds and conditions.
 
+Training worlds also hold the hard negatives of a pipe detector that real seabeds are full of
+and the round rocks are not: elongated rocks and ridges (2-6 times longer than wide, some as
+narrow as a pipe, any heading), sand ripples, rocks of the pipe's colour; half of their clouds
+have their ranges averaged over a block matcher's window (rounded profiles, fattened edges);
+and their cameras look at bare seabed more often. The test split has none of these: it is the
+benchmark, drawn as before.
+
 Labels are seed 000's classes (0 background, 1 pipe with its fittings, 2 valve).
 """
 
@@ -21,6 +28,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 from tqdm import tqdm
 
@@ -126,12 +134,33 @@ def _world_config(rng: np.random.Generator, test: bool):
     stereo.min_points = 2000
     sensors.water.attenuation_rgb_per_m = tuple(float(a) for a in rng.uniform(0.03, 0.35, 3))
     sensors.water.backscatter_rgb = tuple(float(b) for b in rng.uniform(0.0, 0.18, 3))
+    if not test and not flat:
+        # Hard negatives of a pipe detector, common on real seabeds and absent from the round
+        # rocks: elongated rocks and ridges (some as wide as a pipe) and sand ripples. Training
+        # only: the test split's worlds stay as they were.
+        seabed = world.seabed
+        seabed.ridge_count = int(rng.integers(10, 100)) if rng.random() < 0.8 else 0
+        seabed.ridge_width_m = (0.05, float(rng.uniform(0.25, 0.6)))
+        if rng.random() < 0.35:
+            seabed.ripple_amplitude_m = float(rng.uniform(0.005, 0.03))
+            seabed.ripple_wavelength_m = float(rng.uniform(0.2, 0.8))
+            # Six mesh cells a ripple wavelength, so the ray caster sees them.
+            sensors.world.seabed_cell_m = min(0.1, seabed.ripple_wavelength_m / 6.0)
     return cfg, flat
 
 
-def _poses(gt_map, seabed, rng: np.random.Generator, count: int) -> list[np.ndarray]:
-    """world_T_sensor (optical frame, looking down) over valves (40 %), fittings and ends
-    (20 %), along runs (30 %) and anywhere over the field (10 %)."""
+# Where the cameras look, as cumulative shares of valves, fittings and ends, runs (the rest:
+# anywhere over the field). Training looks at bare seabed more often than the test split does:
+# real dives see long stretches of it, and a network that rarely sees a frame without a pipe
+# learns to find one in every frame.
+TEST_VIEWS = (0.4, 0.6, 0.9)
+TRAIN_VIEWS = (0.35, 0.5, 0.75)
+
+
+def _poses(gt_map, seabed, rng: np.random.Generator, count: int,
+           views: tuple[float, float, float]) -> list[np.ndarray]:
+    """world_T_sensor (optical frame, looking down) over valves, fittings and ends, along runs
+    and anywhere over the field, in the cumulative shares ``views``."""
     from frontends.observations import PointKind
 
     runs = [r for r in gt_map.pipe_runs if not r.id.startswith("sewer")]
@@ -144,11 +173,11 @@ def _poses(gt_map, seabed, rng: np.random.Generator, count: int) -> list[np.ndar
     poses = []
     for _ in range(count):
         pick = rng.random()
-        if pick < 0.4:
+        if pick < views[0]:
             target = valves[int(rng.integers(len(valves)))]
-        elif pick < 0.6:
+        elif pick < views[1]:
             target = fittings[int(rng.integers(len(fittings)))]
-        elif pick < 0.9:
+        elif pick < views[2]:
             run = runs[int(rng.integers(len(runs)))]
             target = run.p0_world + rng.uniform(0, 1) * (run.p1_world - run.p0_world)
         else:
@@ -166,9 +195,18 @@ def _poses(gt_map, seabed, rng: np.random.Generator, count: int) -> list[np.ndar
     return poses
 
 
-def _appearance(xyz, rgb, labels, flat: bool, rng: np.random.Generator, test: bool):
+def _matching_window(xyz: np.ndarray, k: int) -> np.ndarray:
+    """Every point's range averaged over its ``k`` nearest in the image, as a block matcher's
+    window does (the rig model matches per pixel): edges fattened into the background, a pipe's
+    profile and small relief rounded off, as in real stereo clouds."""
+    image = xyz[:, :2] / xyz[:, 2:3]
+    _, idx = cKDTree(image).query(image, k)
+    return xyz * (xyz[idx, 2].mean(axis=1) / xyz[:, 2])[:, None]
+
+
+def _appearance(xyz, rgb, labels, rock, flat: bool, rng: np.random.Generator, test: bool):
     """Cloud-level randomisation of colour, background, range noise, holes and speckle; returns
-    the new (xyz, rgb, labels)."""
+    the new (xyz, rgb, labels). ``rock``: each point's rock instance (0: not a rock)."""
     rgb = rgb.copy()
     background = labels == BACKGROUND
     if flat or rng.random() < 0.1:
@@ -176,10 +214,20 @@ def _appearance(xyz, rgb, labels, flat: bool, rng: np.random.Generator, test: bo
         colour = rng.uniform(0.0, 1.0, 3) if not test else rng.permutation([0.9, 0.3, 0.05])
         shade = rng.uniform(0.7, 1.0) + 0.05 * rng.normal(size=(int(background.sum()), 1))
         rgb[background] = np.clip(colour * shade, 0.0, 1.0)
+    pipe = labels == PIPE
     if rng.random() < 0.25:
         # A pipe of another paint: its hue rotated.
-        pipe = labels == PIPE
         rgb[pipe] = np.roll(rgb[pipe], int(rng.integers(1, 3)), axis=1)
+    if not test and rock.any() and rng.random() < 0.3:
+        # Rocks of the pipe's colour (growth, stains, a painted pipe's twin): colour alone does
+        # not tell a pipe. Training only, as every change of the test split's draws.
+        target = np.median(rgb[pipe], axis=0) if pipe.sum() > 20 else rng.uniform(0.0, 1.0, 3)
+        ids = np.unique(rock[rock > 0])
+        painted = np.isin(rock, ids[rng.random(len(ids)) < 0.6])
+        painted |= rock == ids[0]  # at least one
+        brightness = rgb[painted].mean(1, keepdims=True)
+        scale = brightness / max(float(np.median(brightness)), 1e-3)
+        rgb[painted] = np.clip(target * scale * rng.uniform(0.8, 1.2, 3), 0.0, 1.0)
     gain = rng.uniform(0.6, 1.5, 3) * rng.uniform(0.5, 1.6)
     rgb = rgb * gain
     grey = rng.uniform(0.0, 0.7)
@@ -187,6 +235,8 @@ def _appearance(xyz, rgb, labels, flat: bool, rng: np.random.Generator, test: bo
     # Range jitter along the ray (matching noise beyond the rig model).
     sigma = rng.uniform(0.0, 0.012 if not test else 0.01)
     xyz = xyz * (1.0 + sigma * rng.normal(size=(len(xyz), 1)) / np.maximum(xyz[:, 2:3], 0.3))
+    if not test and rng.random() < 0.5:
+        xyz = _matching_window(xyz, int(rng.integers(4, 30)))
     keep = np.ones(len(xyz), bool)
     for _ in range(int(rng.integers(0, 6))):
         centre = xyz[int(rng.integers(len(xyz)))]
@@ -209,6 +259,7 @@ def generate(seed: int, worlds: int, per_world: int, test: bool = False, first_w
     smallest ground-truth run / valve listed in ``true_runs`` / ``true_valves``."""
     from frontends.pointcloud_io import cloud_from_pointcloud2
     from sim.layout import build_world as build_layout
+    from sim.sensors.labels import LabelClass
     from sim.sensors.stereo import StereoSensor
     from sim.sensors.world import build_world as build_scene
     from slam.mission import pointcloud2_to_array
@@ -225,7 +276,8 @@ def generate(seed: int, worlds: int, per_world: int, test: bool = False, first_w
                             np.random.default_rng(world_seed), 1)
         sensor = StereoSensor(scene, cfg.sim.sensors.stereo, cfg.sim.sensors.water,
                               "/stereo/points", np.random.default_rng(world_seed + 1))
-        for index, world_T_sensor in enumerate(_poses(world.map, world.seabed, rng, per_world)):
+        for index, world_T_sensor in enumerate(_poses(world.map, world.seabed, rng, per_world,
+                                                      TEST_VIEWS if test else TRAIN_VIEWS)):
             progress.update()
             sensor.begin_frame(index)
             rendered = sensor.render(world_T_sensor, index)
@@ -239,8 +291,9 @@ def generate(seed: int, worlds: int, per_world: int, test: bool = False, first_w
                                      min_points[0])
             true_valves = visible_valves(sim_class, instance, world.map, sensor_T_world,
                                          min_points[1])
+            rock = np.where(sim_class == LabelClass.ROCK, instance, 0)
             xyz, rgb, labels = _appearance(cloud.xyz, cloud.rgb, seed000_classes(sim_class),
-                                           flat, rng, test)
+                                           rock, flat, rng, test)
             samples.append(StereoSample(xyz, rgb, labels, true_runs, true_valves))
     progress.close()
     return samples

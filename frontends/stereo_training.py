@@ -11,8 +11,9 @@ around a pipe or valve); the loss weighs pipe and valve points up (they are 5 % 
 cloud); a cosine learning-rate decay. Each cloud is cropped twice and the features and
 graphs computed once; batches rotate them about the optical axis and now and then drop the
 colour. Everything is drawn from the seed, on one thread, so the run repeats: 576 clouds
-of 24 worlds (1152 crops), 2800 steps of 4 crops, about 45 min on one thread of a busy
-2-core machine (validation 2mF1 0.949 at step 2600 for seed 0).
+of 24 worlds (1152 crops), 2800 steps of 4 crops, 15-45 min on one thread of a 2-core machine
+as its load goes (validation 2mF1 0.877 at step 2600 for seed 0: validation worlds hold the
+training split's hard negatives, elongated rocks, ripples and pipe-coloured rocks).
 """
 
 from __future__ import annotations

@@ -44,6 +44,28 @@ class SeabedConfig(_Section):
     rock_clearance_m: float = Field(
         0.5, ge=0.0, description="no rock closer than this to a pipe axis, the net or the sewer, m"
     )
+    ridge_count: int = Field(
+        0,
+        ge=0,
+        description="elongated half-buried rocks (ridges, ledges) in addition to the round "
+        "ones, their whole axis rock_clearance_m plus their half-width from the pipes and the net",
+    )
+    ridge_width_m: tuple[float, float] = Field(
+        (0.05, 0.5), description="range of ridge widths (before the rocks' 0.7-1.2 jitter), m"
+    )
+    ridge_elongation: tuple[float, float] = Field(
+        (2.0, 6.0), description="range of ridge length-to-width ratios (horizontal, any heading)"
+    )
+    ripple_amplitude_m: float = Field(
+        0.0,
+        ge=0.0,
+        description="standard deviation of sand ripples on the relief (3 near-parallel waves), "
+        "m; 0: none (resolving them needs sim.sensors.world.seabed_cell_m well below "
+        "ripple_wavelength_m)",
+    )
+    ripple_wavelength_m: float = Field(
+        0.4, gt=0.0, description="wavelength of the sand ripples, m"
+    )
 
 
 class PipeFieldConfig(_Section):

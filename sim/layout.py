@@ -56,10 +56,13 @@ def stream(seed: int, name: str) -> np.random.Generator:
 
 @dataclass(frozen=True)
 class Rock:
-    """A half-buried spherical rock: centre on the seabed surface."""
+    """A half-buried rock: centre on the seabed surface; round, or (a ridge) ``elongation``
+    times longer than wide along the horizontal ``heading_rad`` (from x)."""
 
     center_world: np.ndarray  # (3,)
     radius_m: float
+    elongation: float = 1.0
+    heading_rad: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -140,19 +143,27 @@ def stack_bores(runs: Sequence[PipeRun]) -> tuple[np.ndarray, ...]:
     )
 
 
-def _make_seabed(cfg: WorldConfig, rng: np.random.Generator) -> Seabed:
+def _make_seabed(
+    cfg: WorldConfig, rng: np.random.Generator, ripple_rng: np.random.Generator
+) -> Seabed:
     waves = 6
     base_k = 2.0 * math.pi / cfg.seabed.relief_wavelength_m
     magnitudes = base_k * rng.uniform(0.6, 1.6, waves)
     angles = rng.uniform(0.0, 2.0 * math.pi, waves)
     # Equal amplitudes with sum of squares 2 sigma^2: the relief has standard deviation sigma.
     amplitudes = np.full(waves, cfg.seabed.relief_amplitude_m * math.sqrt(2.0 / waves))
-    return Seabed(
-        z_m=cfg.seabed.z_m,
-        amplitudes_m=amplitudes,
-        wavevectors=np.column_stack([magnitudes * np.cos(angles), magnitudes * np.sin(angles)]),
-        phases=rng.uniform(0.0, 2.0 * math.pi, waves),
-    )
+    wavevectors = np.column_stack([magnitudes * np.cos(angles), magnitudes * np.sin(angles)])
+    phases = rng.uniform(0.0, 2.0 * math.pi, waves)
+    if cfg.seabed.ripple_amplitude_m > 0.0:
+        # Sand ripples: a few short waves within ~10 deg of one crest direction (their own
+        # stream, so switching them on leaves every other draw as it was).
+        k = 2.0 * math.pi / cfg.seabed.ripple_wavelength_m * ripple_rng.uniform(0.85, 1.15, 3)
+        angle = ripple_rng.uniform(0.0, math.pi) + ripple_rng.normal(0.0, 0.15, 3)
+        amplitude = cfg.seabed.ripple_amplitude_m * math.sqrt(2.0 / 3.0)
+        amplitudes = np.r_[amplitudes, np.full(3, amplitude)]
+        wavevectors = np.r_[wavevectors, np.column_stack([k * np.cos(angle), k * np.sin(angle)])]
+        phases = np.r_[phases, ripple_rng.uniform(0.0, 2.0 * math.pi, 3)]
+    return Seabed(cfg.seabed.z_m, amplitudes, wavevectors, phases)
 
 
 class _NetworkBuilder:
@@ -402,11 +413,35 @@ def _segment_distance_xy(points_xy: np.ndarray, a: np.ndarray, b: np.ndarray) ->
     return np.linalg.norm(points_xy - (a[:2] + t[:, None] * ab), axis=1)
 
 
+def _clear_of_structures(
+    xy: np.ndarray, clear: float, runs: list[PipeRun], panel: NetPanel
+) -> bool:
+    """Whether ``xy`` is at least ``clear`` from every pipe's surface and from the net's line."""
+    near_run = any(
+        _segment_distance_xy(xy[None], r.p0_world, r.p1_world)[0] < clear + r.diameter_m / 2
+        for r in runs
+    )
+    u, _ = panel.axes_world()
+    half = panel.size_m[0] / 2 * u[:2]
+    near_net = (
+        _segment_distance_xy(
+            xy[None], panel.center_world - np.r_[half, 0], panel.center_world + np.r_[half, 0]
+        )[0]
+        < clear
+    )
+    return not (near_run or near_net)
+
+
+def _rock_field(runs: list[PipeRun]) -> tuple[np.ndarray, np.ndarray]:
+    """The xy box rocks are scattered over: the pipe field and 2 m around it."""
+    all_xy = np.array([[*r.p0_world[:2]] for r in runs] + [[*r.p1_world[:2]] for r in runs])
+    return all_xy.min(axis=0) - 2.0, all_xy.max(axis=0) + 2.0
+
+
 def _rocks(
     cfg: WorldConfig, seabed: Seabed, runs: list[PipeRun], panel: NetPanel, rng: np.random.Generator
 ) -> tuple[Rock, ...]:
-    all_xy = np.array([[*r.p0_world[:2]] for r in runs] + [[*r.p1_world[:2]] for r in runs])
-    low, high = all_xy.min(axis=0) - 2.0, all_xy.max(axis=0) + 2.0
+    low, high = _rock_field(runs)
     rocks: list[Rock] = []
     # Rejection sampling; bounded so an over-full field cannot loop forever.
     for _ in range(50 * max(cfg.seabed.rock_count, 1)):
@@ -414,28 +449,40 @@ def _rocks(
             break
         xy = rng.uniform(low, high)
         radius = float(rng.uniform(*cfg.seabed.rock_radius_m))
-        clear = cfg.seabed.rock_clearance_m + radius
-        near_run = any(
-            _segment_distance_xy(xy[None], r.p0_world, r.p1_world)[0] < clear + r.diameter_m / 2
-            for r in runs
-        )
-        u, _ = panel.axes_world()
-        half = panel.size_m[0] / 2 * u[:2]
-        near_net = (
-            _segment_distance_xy(
-                xy[None], panel.center_world - np.r_[half, 0], panel.center_world + np.r_[half, 0]
-            )[0]
-            < clear
-        )
-        if not (near_run or near_net):
+        if _clear_of_structures(xy, cfg.seabed.rock_clearance_m + radius, runs, panel):
             rocks.append(Rock(np.array([xy[0], xy[1], float(seabed.height(*xy))]), radius))
     return tuple(rocks)
+
+
+def _ridges(
+    cfg: WorldConfig, seabed: Seabed, runs: list[PipeRun], panel: NetPanel, rng: np.random.Generator
+) -> tuple[Rock, ...]:
+    """Elongated half-buried rocks (ridges, ledges) of any heading, as ``_rocks`` places the
+    round ones: the shapes a pipe detector must learn are not pipes."""
+    low, high = _rock_field(runs)
+    ridges: list[Rock] = []
+    for _ in range(50 * max(cfg.seabed.ridge_count, 1)):
+        if len(ridges) == cfg.seabed.ridge_count:
+            break
+        xy = rng.uniform(low, high)
+        radius = float(rng.uniform(*cfg.seabed.ridge_width_m)) / 2
+        elongation = float(rng.uniform(*cfg.seabed.ridge_elongation))
+        heading = float(rng.uniform(0.0, math.pi))
+        # Clear along its whole axis (with the meshes' 1.2 radius jitter), so ridges may lie
+        # beside a pipe as close as round rocks do.
+        axis = np.array([math.cos(heading), math.sin(heading)])
+        along = np.linspace(-1.2, 1.2, 25)[:, None] * radius * elongation * axis
+        clear = cfg.seabed.rock_clearance_m + 1.2 * radius
+        if all(_clear_of_structures(p, clear, runs, panel) for p in xy + along):
+            centre = np.array([xy[0], xy[1], float(seabed.height(*xy))])
+            ridges.append(Rock(centre, radius, elongation, heading))
+    return tuple(ridges)
 
 
 def build_world(cfg: WorldConfig, seed: int) -> World:
     """The ground-truth world for a seed."""
     rng = stream(seed, "world")
-    seabed = _make_seabed(cfg, rng)
+    seabed = _make_seabed(cfg, rng, stream(seed, "ripples"))
     builder = _NetworkBuilder(seabed, rng, cfg.pipes.length_jitter)
     _pipe_field(builder, cfg)
     panel, holes = _net(cfg, seabed, rng)
@@ -447,7 +494,8 @@ def build_world(cfg: WorldConfig, seed: int) -> World:
         seabed.amplitudes_m,
         seabed.wavevectors,
         seabed.phases,
-        _rocks(cfg, seabed, runs, panel, rng),
+        _rocks(cfg, seabed, runs, panel, rng)
+        + _ridges(cfg, seabed, runs, panel, stream(seed, "ridges")),
     )
     landmark_map = LandmarkMap(
         points=[*builder.points, *holes, *sewer_points], pipe_runs=runs, planes=[panel]

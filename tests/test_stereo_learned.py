@@ -283,7 +283,7 @@ def test_shipped_network_on_heldout_clouds(heldout):
     assert np.array_equal(again, predicted[0])  # seeded subsample: repeatable
     scores = per_class_scores(np.concatenate(predicted), np.concatenate(truth),
                               {0: "background", PIPE: "pipe", VALVE: "valve"})["classes"]
-    # Four clouds of one unseen world (0.845 pipe F1 for the shipped weights, 0.78 for the
+    # Four clouds of one unseen world (0.851 pipe F1 for the shipped weights, 0.845 for the
     # previous ones; an untrained network scores near 0); benchmarks/stereo.py has the full
     # held-out figures.
     assert scores["pipe"]["f1"] > 0.8

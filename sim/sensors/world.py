@@ -119,8 +119,12 @@ def build_world(
     )
     for index, rock in enumerate(seabed.rocks):
         # Half-buried: the centre is on the seabed, the lower half is hidden under it.
-        radii = rock.radius_m * rng.uniform(0.7, 1.2, 3)
-        mesh = ellipsoid(rock.center_world, radii, rings=8, segments=14, roughness=0.15, rng=rng)
+        radii = rock.radius_m * rng.uniform(0.7, 1.2, 3) * np.array([rock.elongation, 1.0, 1.0])
+        c, s = np.cos(rock.heading_rad), np.sin(rock.heading_rad)
+        heading = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        mesh = ellipsoid(
+            rock.center_world, radii, heading, rings=8, segments=14, roughness=0.15, rng=rng
+        )
         scene.add(mesh, LabelClass.ROCK, index + 1)
     field_runs = [i for i in range(len(gt_map.pipe_runs)) if i not in sewer_runs]
     add_pipe_network(scene, gt_map, field_runs, mesh_cfg.pipe_segments)
