@@ -65,7 +65,8 @@ class StereoFrontend:
 
     def segment(self, cloud: Cloud) -> Segmentation:
         """Per-point labels (0 background, 1 pipe, 2 valve) of ``cloud`` by the configured
-        segmentation (geometric, learned, or learned confirmed by the geometry)."""
+        segmentation (geometric, learned, or learned confirmed by the geometry, the geometric
+        one where the network has no pipe the geometry confirms)."""
         if self._learned is None:
             return segment_geometric(cloud, self.cfg)
         learned = self._learned.segment(cloud)
@@ -73,7 +74,12 @@ class StereoFrontend:
             return learned
         from frontends.stereo_learned import confirm_with_geometry
 
-        return confirm_with_geometry(cloud.xyz, cloud.rgb, learned.labels, self.cfg)
+        confirmed = confirm_with_geometry(cloud.xyz, cloud.rgb, learned.labels, self.cfg)
+        if confirmed.cylinders:
+            return confirmed
+        # The network confirms no pipe: the cloud may be unlike its training set (what the
+        # no-training segmentation is for), or hold no pipe, where the geometry finds none.
+        return segment_geometric(cloud, self.cfg)
 
     def run(self, cloud: Cloud) -> StereoResult:
         """Segmentation, IEA and observations of one cloud."""

@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from frontends.config import StereoConfig
 from frontends.observations import PipeObservation
 from frontends.pointcloud_io import read_cloud
 from frontends.segmentation import PIPE
@@ -30,9 +31,11 @@ ROOT = uib_root(Path(__file__).resolve().parents[1])
 pytestmark = pytest.mark.skipif(not ROOT.is_dir(), reason=f"real stereo data not found at {ROOT}")
 
 
-@pytest.fixture(scope="module")
-def results():
-    frontend = StereoFrontend()
+@pytest.fixture(scope="module", params=["geometric", "both"])
+def results(request):
+    # The network alone still calls some rock ridges pipe here (benchmarks/stereo.py), so
+    # the modes held to the real frames are the two that check its labels or do without.
+    frontend = StereoFrontend(StereoConfig(segmentation=request.param))
     out = {}
     for k in range(FRAME_COUNT):
         cloud = read_cloud(ROOT / "pointclouds" / f"{k}.pcd")
