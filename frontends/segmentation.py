@@ -74,8 +74,8 @@ class AxisFrame(NamedTuple):
     """Where the points of a cloud lie from a cylinder's axis (:func:`axis_frames`)."""
 
     dist: np.ndarray  # (N,) distance to the axis line, m
-    t: np.ndarray  # (N,) position along it (``Cylinder.axis_distance``)
-    height: np.ndarray  # (N,) above the axis towards the sensor (``Cylinder.toward_sensor``)
+    t: np.ndarray  # (N,) position along it, m (``Cylinder.axis_distance``)
+    height: np.ndarray  # (N,) above the axis towards the sensor, m (``Cylinder.toward_sensor``)
 
 
 def axis_frames(xyz: np.ndarray, cylinders: list[Cylinder]) -> list[AxisFrame]:
@@ -783,14 +783,19 @@ def _tall(points: np.ndarray, cyl: Cylinder, cfg: StereoConfig) -> bool:
         cfg.valve_min_height_radii * cyl.radius)
 
 
+def _near_run(points: np.ndarray, cyl: Cylinder, cfg: StereoConfig) -> bool:
+    """Whether the centre of ``points`` lies within a valve's reach (``valve_reach_radii``) of
+    the run of ``cyl``: of its axis, and along the run or as far past its ends."""
+    dist, t = cyl.axis_distance(points.mean(0)[None])
+    reach = cfg.valve_reach_radii * cyl.radius
+    return bool(dist[0] < reach and cyl.t_range[0] - reach <= t[0] <= cyl.t_range[1] + reach)
+
+
 def _fitting_of(points: np.ndarray, cyl: Cylinder, cfg: StereoConfig) -> bool:
     """Whether ``points`` lie within a valve's reach of the run of ``cyl`` without standing a
     valve's height above it: a wider pipe's socket where a thinner one joins it at a tee, or
     the wider pipe itself, rises above the thin pipe as a valve would."""
-    dist, t = cyl.axis_distance(points.mean(0)[None])
-    reach = cfg.valve_reach_radii * cyl.radius
-    near = dist[0] < reach and cyl.t_range[0] - reach <= t[0] <= cyl.t_range[1] + reach
-    return near and not _tall(points, cyl, cfg)
+    return _near_run(points, cyl, cfg) and not _tall(points, cyl, cfg)
 
 
 def _coaxial(a: Cylinder, b: Cylinder) -> bool:

@@ -145,7 +145,8 @@ def _world_config(rng: np.random.Generator, test: bool):
             seabed.ripple_amplitude_m = float(rng.uniform(0.005, 0.03))
             seabed.ripple_wavelength_m = float(rng.uniform(0.2, 0.8))
             # Six mesh cells a ripple wavelength, so the ray caster sees them.
-            sensors.world.seabed_cell_m = min(0.1, seabed.ripple_wavelength_m / 6.0)
+            sensors.world.seabed_cell_m = min(sensors.world.seabed_cell_m,
+                                              seabed.ripple_wavelength_m / 6.0)
     return cfg, flat
 
 

@@ -138,9 +138,10 @@ def confirm_with_geometry(xyz: np.ndarray, rgb: np.ndarray | None, labels: np.nd
     confirmed pipe as ``segmentation.valve_regions`` judges it stays; one that does not but
     lies within ``valve_pipe_search_m`` of a confirmed pipe stays when the whole cluster is a
     valve on one of them (``segmentation._is_valve``; valve_regions sees only the points
-    above the pipe's top, not the body beside it), else it is background (the network calls
-    fittings and wide pipes seen close valves; as pipe they would join the runs either side);
-    any other is background. Clusters standing out of a confirmed pipe as valves do become
+    above the pipe's top, not the body beside it). Of any other network valve cluster, the
+    points on a confirmed pipe's shell become pipe and the rest background (the network calls
+    fittings and wide pipes seen close valves; as pipe, the whole cluster would join the runs
+    either side). Clusters standing out of a confirmed pipe as valves do become
     valve (the network often calls a valve body pipe). The cylinders that fitted are returned
     for the IEA's radii and axes."""
     from frontends.iea import region_grow
@@ -150,6 +151,7 @@ def confirm_with_geometry(xyz: np.ndarray, rgb: np.ndarray | None, labels: np.nd
         _colour_regions,
         _CylinderFitter,
         _is_valve,
+        _near_run,
         axis_frames,
         downsample,
         label_shells,
@@ -198,8 +200,11 @@ def confirm_with_geometry(xyz: np.ndarray, rgb: np.ndarray | None, labels: np.nd
         pipe_near[valve], _ = cKDTree(pts[confirmed]).query(xyz[valve])
     for members in region_grow(xyz, np.flatnonzero(valve), cfg, 1):
         on_pipe = np.min(pipe_near[members]) <= cfg.valve_pipe_search_m
+        # A valve on a run it lies on (as valve_regions takes its candidates), not on the line
+        # of a far one.
         if standing[members].any() or (on_pipe and any(
-                _is_valve(xyz[members], cylinder, cylinders, cfg) for cylinder in cylinders)):
+                _near_run(xyz[members], cylinder, cfg)
+                and _is_valve(xyz[members], cylinder, cylinders, cfg) for cylinder in cylinders)):
             labels[members] = VALVE
         else:
             labels[members] = shells[members]  # its points on a confirmed pipe's shell: pipe

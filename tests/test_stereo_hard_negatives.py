@@ -14,6 +14,9 @@ from sim.sensors.labels import LabelClass
 from sim.sensors.world import build_world as build_scene
 from slam.config import InfraslamConfig
 
+# The first three clouds of the held-out split (benchmarks/stereo.py), array by array.
+PINNED_TEST_SPLIT = {"xyz": "188ce8abfdc9", "rgb": "d17dd9276d4b", "labels": "80c608d11153"}
+
 
 def _layout(**seabed):
     cfg = InfraslamConfig()
@@ -99,8 +102,35 @@ def test_only_training_worlds_get_hard_negatives():
 def test_the_benchmark_split_is_unchanged():
     # Pins the first clouds of the held-out split of benchmarks/stereo.py: a change of the
     # simulator or of the dataset's test draws changes the benchmark, and must be deliberate.
-    digest = hashlib.sha256()
+    # (Exact bits: a new numpy, scipy or open3d, which constraints.txt leaves free, may move
+    # them too; the test below checks the draws without them.)
+    digests = {name: hashlib.sha256() for name in ("xyz", "rgb", "labels")}
     for sample in generate(seed=0, worlds=1, per_world=3, test=True):
-        for array in (sample.xyz, sample.rgb, sample.labels):
-            digest.update(np.ascontiguousarray(array).tobytes())
-    assert digest.hexdigest()[:16] == "a201ef25754c34a0"
+        for name, digest in digests.items():
+            digest.update(np.ascontiguousarray(getattr(sample, name)).tobytes())
+    found = {name: digest.hexdigest()[:12] for name, digest in digests.items()}
+    assert found == PINNED_TEST_SPLIT, (
+        f"the benchmark's test split changed ({found}): if that is meant, re-run "
+        "benchmarks/stereo.py, update the README's figures and PINNED_TEST_SPLIT")
+
+
+def test_test_split_draws_ignore_the_training_only_branches(monkeypatch):
+    # The same property as the pinned digest above without its dependence on the exact bits of
+    # numpy / open3d: on the test split, rocks (which only training paints) and the block
+    # matcher's window (training only) change nothing, and no draw is spent on them.
+    import frontends.stereo_dataset as dataset
+
+    def no_window(*_):
+        raise AssertionError("the test split must not average ranges")
+
+    monkeypatch.setattr(dataset, "_matching_window", no_window)
+    rng = np.random.default_rng(0)
+    xyz = np.c_[rng.uniform(-0.5, 0.5, (3000, 2)), rng.uniform(1.0, 2.0, 3000)]
+    rgb = rng.uniform(0.0, 1.0, (3000, 3))
+    labels = rng.integers(0, 3, 3000).astype(np.uint8)
+    rock = np.where(labels == 0, rng.integers(0, 4, 3000), 0)
+    for seed in range(8):  # the training branches' coins would come up heads in some
+        outputs = [dataset._appearance(xyz, rgb, labels, r, False, np.random.default_rng(seed),
+                                       True) for r in (np.zeros_like(rock), rock)]
+        for a, b in zip(*outputs, strict=True):
+            assert np.array_equal(a, b)

@@ -151,7 +151,6 @@ def test_geometry_drops_a_flat_patch_called_pipe():
     assert confirmed.cylinders and all(abs(c.radius - 0.03) < 0.01 for c in confirmed.cylinders)
 
 
-
 def test_geometry_keeps_a_noisy_pipe_the_network_calls_pipe():
     rng = np.random.default_rng(11)
     xyz, truth = _pipe_scene(rng)
@@ -185,6 +184,41 @@ def test_geometry_keeps_a_valve_whose_top_is_its_lever_aside():
     confirmed = confirm_with_geometry(xyz, None, truth.copy(), CFG).labels
     assert np.all(confirmed[truth == VALVE] == VALVE)
     assert np.mean(confirmed[truth == PIPE] == PIPE) > 0.95
+
+
+def test_geometry_drops_a_ridge_the_network_calls_pipe():
+    # The network's failure on real seabeds (README): an elongated rock, about a pipe's width,
+    # called pipe. Its label relaxes the clean-cylinder tests; the physical ones still fail.
+    rng = np.random.default_rng(2)
+    xyz, truth = _pipe_scene(rng)
+    u, v = rng.uniform(0, 2 * np.pi, 3000), rng.uniform(0, np.pi / 2, 3000)
+    local = np.c_[0.25 * np.cos(u) * np.sin(v), 0.04 * np.sin(u) * np.sin(v), -0.035 * np.cos(v)]
+    c, s = np.cos(0.5), np.sin(0.5)
+    ridge = local @ np.array([[c, s, 0], [-s, c, 0], [0, 0, 1]]) + [0.0, -0.3, 1.6]
+    xyz = np.concatenate([xyz, ridge + rng.normal(0, 0.001, ridge.shape)])
+    labels = np.r_[truth, np.full(len(ridge), PIPE)].astype(np.uint8)
+    confirmed = confirm_with_geometry(xyz, None, labels, CFG).labels
+    assert np.all(confirmed[len(truth):] == 0)
+    assert np.all(confirmed[:len(truth)][truth == PIPE] == PIPE)
+
+
+def test_geometry_drops_a_network_valve_beside_a_pipe_in_line_with_another():
+    rng = np.random.default_rng(0)
+    xyz, truth = _pipe_scene(rng)
+    # A second 6 cm pipe along y at x = 0 that ends 0.4 m short of the first, and a 10 cm rock
+    # the network calls valve beside the first pipe, on the second's axis line past its end:
+    # on the line of a far run, no valve.
+    t, angle = rng.uniform(-0.6, -0.1, 2500), rng.uniform(np.pi, 2 * np.pi, 2500)
+    branch = np.c_[0.03 * np.cos(angle), t, 1.57 + 0.03 * np.sin(angle)]
+    rock = rng.uniform([-0.025, 0.17, 1.50], [0.025, 0.23, 1.60], (400, 3))
+    xyz = np.concatenate([xyz, branch, rock])
+    truth = np.r_[truth, np.full(len(branch), PIPE), np.zeros(len(rock))].astype(np.uint8)
+    labels = truth.copy()
+    labels[-len(rock):] = VALVE
+    confirmed = confirm_with_geometry(xyz, None, labels, CFG).labels
+    assert np.all(confirmed[-len(rock):] != VALVE)
+    assert np.mean(confirmed[truth == PIPE] == PIPE) > 0.95
+
 
 def _tee_scene(rng, wide=0.2, narrow=0.06, depth=1.5):
     """True-labelled points of a tee seen from above: a wide pipe along x from -0.6 to 0.6 m,

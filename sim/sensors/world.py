@@ -121,9 +121,9 @@ def build_world(
         # Half-buried: the centre is on the seabed, the lower half is hidden under it.
         radii = rock.radius_m * rng.uniform(0.7, 1.2, 3) * np.array([rock.elongation, 1.0, 1.0])
         c, s = np.cos(rock.heading_rad), np.sin(rock.heading_rad)
-        heading = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        world_R_rock = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
         mesh = ellipsoid(
-            rock.center_world, radii, heading, rings=8, segments=14, roughness=0.15, rng=rng
+            rock.center_world, radii, world_R_rock, rings=8, segments=14, roughness=0.15, rng=rng
         )
         scene.add(mesh, LabelClass.ROCK, index + 1)
     field_runs = [i for i in range(len(gt_map.pipe_runs)) if i not in sewer_runs]
