@@ -182,7 +182,9 @@ class StereoConfig(BaseModel):
         0.5, ge=0.0, le=1.0, description="grip point at this fraction of each run's length"
     )
     valve_pipe_search_m: float = Field(
-        0.2, gt=0.0, description="pipes this close to a valve centre refine its direction, m"
+        0.2, gt=0.0, description="pipes this close to a valve centre refine its direction; "
+        "in the both segmentation, a network valve cluster this close to a confirmed pipe can "
+        "stay a valve, m",
     )
     axis_sample_spacing_m: float = Field(
         0.05, gt=0.0, description="spacing of the axis samples of a PipeObservation, m"
