@@ -18,7 +18,8 @@ class StereoConfig(BaseModel):
         "geometric",
         description="geometric: no-training cylinder fitting on points + normals; learned: the "
         "EdgeConv network (frontends/models/stereo_edgeconv.pt); both: the network's pipes "
-        "and valves kept where the geometry confirms them",
+        "and valves kept where the geometry confirms them, the geometric segmentation where "
+        "it confirms no pipe",
     )
     model_path: str = Field(
         "", description="EdgeConv weights (.pt); empty: the shipped frontends/models file"

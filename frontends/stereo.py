@@ -2,7 +2,7 @@
 
 ``segment`` labels pipe and valve points (``StereoConfig.segmentation``: geometric, no training,
 ``frontends.segmentation``; learned, the EdgeConv network of ``frontends.stereo_learned``; or
-both, the network's labels confirmed by cylinder fits);
+both, the network's labels confirmed by cylinder fits, the geometric one where none is);
 ``frontends.iea`` extracts runs, valves, elbows, tees and pipe ends; this module turns them into
 ``PipeObservation`` / ``PointObservation`` in the sensor frame with covariances from the
 stereo noise model of the rig (``StereoConfig``): a point triangulated from pixel (u, v) and
