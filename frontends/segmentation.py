@@ -765,8 +765,7 @@ def label_shells(xyz: np.ndarray, cylinders: list[Cylinder], cfg: StereoConfig,
     noise2 = ray_noise(xyz, cfg)
     xyz64 = np.asarray(xyz, np.float64)
     range_m = np.linalg.norm(xyz64, axis=1)
-    for k, cyl in enumerate(cylinders):
-        dist, t = cyl.axis_distance(xyz) if frames is None else (frames[k].dist, frames[k].t)
+    for cyl, (dist, t, _) in zip(cylinders, frames or axis_frames(xyz, cylinders), strict=True):
         radial = xyz64 - cyl.point - t[:, None] * cyl.direction
         dist = np.maximum(dist, 1e-12)
         cos_ray = np.einsum("ij,ij->i", radial, xyz64) / (dist * range_m)

@@ -162,6 +162,10 @@ def confirm_with_geometry(xyz: np.ndarray, rgb: np.ndarray | None, labels: np.nd
     labels = labels.copy()
     keep = downsample(xyz, cfg.seg_voxel_m)
     pts, sub_labels = xyz[keep], labels[keep]
+    if not (sub_labels == PIPE).any():
+        # Nothing to confirm, and valves stand on confirmed pipes only: no fit, no normals
+        # (the frontend then runs the geometric segmentation, which computes its own).
+        return Segmentation(np.zeros_like(labels), [])
     # Colour support relaxes the clean-cylinder tests, as in the geometric segmentation; so
     # does the network's pipe label.
     salient = np.zeros(len(pts), bool)
