@@ -35,7 +35,9 @@ Steps (defaults from the authors' public code, see ``StereoConfig``):
    at a valve seen whole taken back to where its points begin; free ends of two instances'
    runs meeting where their axes cross are an elbow;
 7. each straight run: its axis (the segmentation's cylinder, else a circle as wide as the
-   points' silhouette fitted to them), length, grip point;
+   points' silhouette fitted to them, short of the wider fittings at its ends and of the
+   other pipes at a junction; an instance without a cylinder whose points lie along one line
+   is one run along their principal axis), length, grip point;
 8. valve direction refined from the pipes near it (one pipe: its direction; two or three with
    two parallel: theirs); three pipes make a 3-way valve, else the type is read from the cloud:
    a pipe leaving the valve square to its refined axis makes it 3-way.
@@ -60,7 +62,6 @@ from frontends.segmentation import (
     Cylinder,
     _basis,
     _cross,
-    _fit_circle,
     downsample,
     radius_components,
     shell_tolerance,
@@ -92,6 +93,9 @@ STEM_MIN_HEIGHT = 0.9
 # the edges), 1.5 diameters either side of the axis (a body's width and the seabed beside it).
 PROFILE_STRIPS_PER_DIAMETER = 12
 PROFILE_HALF_SPAN = 1.5
+# Points spread evenly across a pipe's silhouette (a downward rig samples the image evenly)
+# lie on average pi/4 of its radius above its axis, towards the sensor.
+CENTROID_DEPTH = np.pi / 4.0
 
 
 @dataclass
@@ -285,6 +289,23 @@ def _silhouette_radius(points: np.ndarray, direction: np.ndarray, cfg: StereoCon
     return float(np.clip((spread[1] - spread[0]) / 1.8, *cfg.pipe_radius_range_m))
 
 
+def _fit_centre(q: np.ndarray, radius: float, init: np.ndarray) -> np.ndarray:
+    """Centre of the circle of the given ``radius`` through 2-D points ``q``: Gauss-Newton
+    from ``init`` on the centre alone (a joint step of centre and radius with the radius then
+    clamped moves the centre as if the radius were free: to a narrow noisy arc's too small
+    circle, whose centre lies too near the points)."""
+    centre = np.asarray(init, float)
+    for _ in range(10):
+        towards = centre - q
+        dist = np.maximum(np.sqrt(np.einsum("ij,ij->i", towards, towards)), 1e-9)
+        jac = towards / dist[:, None]
+        step = np.linalg.solve(jac.T @ jac + 1e-12 * np.eye(2), jac.T @ (radius - dist))
+        centre = centre + step
+        if abs(step[0]) + abs(step[1]) < 1e-7:
+            break
+    return centre
+
+
 def _axis_of(points: np.ndarray, direction: np.ndarray, cfg: StereoConfig,
              radius: float | None = None):
     """Axis line (point, direction) and diameter of a straight run's points: a circle of the
@@ -295,15 +316,15 @@ def _axis_of(points: np.ndarray, direction: np.ndarray, cfg: StereoConfig,
     ray = centroid / np.linalg.norm(centroid)
     if radius is None:
         radius = _silhouette_radius(points, direction, cfg)
+    below = CENTROID_DEPTH * radius * ray
     if len(points) < 6:
-        return centroid + (2.0 / np.pi) * radius * ray, direction, 2.0 * radius
+        return centroid + below, direction, 2.0 * radius
     u, v = _basis(direction)
     q = np.c_[(points - centroid) @ u, (points - centroid) @ v]
-    centre, radius = _fit_circle(q, radius, radius)
+    centre = _fit_centre(q, radius, np.array([below @ u, below @ v]))
     if np.linalg.norm(centre) > radius:
-        # The centroid of any arc lies inside its circle: the fit ran off (a flat or narrow
-        # arc). The centroid of a half circle's arc is 2r/pi from its centre.
-        return centroid + (2.0 / np.pi) * radius * ray, direction, 2.0 * radius
+        # The centroid of any arc lies inside its circle: the fit ran off (a flat arc).
+        return centroid + below, direction, 2.0 * radius
     # The axis lies on the far side of the visible surface from the sensor.
     point = centroid + centre[0] * u + centre[1] * v
     if (point - centroid) @ centroid < 0.0:
@@ -345,6 +366,11 @@ def pipe_runs(xyz: np.ndarray, members: np.ndarray, instance: int, cfg: StereoCo
     chains, junctions = skeleton_chains(prune(thin(image), min_leg), cfg.min_chain_voxels)
     runs, elbows = [], []
     tree = cKDTree(flat.cell_rc)
+    junction_tree = cKDTree(junctions) if len(junctions) else None
+
+    def at_junction(pixel: np.ndarray) -> bool:
+        # A chain ending at a junction ends next to one of its pixels.
+        return junction_tree is not None and junction_tree.query(pixel)[0] < 1.5
     for chain in chains:
         chain3d = flat.pixel_points(chain)
         # A bend with a leg shorter than the pipe is wide is the chain curling at its end.
@@ -365,31 +391,67 @@ def pipe_runs(xyz: np.ndarray, members: np.ndarray, instance: int, cfg: StereoCo
                 continue
             direction /= np.linalg.norm(direction)
             # The run's points: those under its pixels (its width around the chain), short of
-            # an elbow cut (the pixels there reach round the corner into the next run).
+            # an elbow cut or a junction (the pixels there reach round the corner into the
+            # next run, or into the other pipes).
             near = tree.query_ball_point(chain[a:b + 1], r=cfg.closing_size, return_sorted=False)
             idx = np.unique(np.fromiter(itertools.chain.from_iterable(near), int))
             along = (pts[idx] - chain3d[a]) @ direction
             inside = np.ones(len(idx), bool)
-            if a > 0:
+            if a > 0 or at_junction(chain[0]):
                 inside &= along >= 0.0
-            if b < len(chain) - 1:
+            if b < len(chain) - 1 or at_junction(chain[-1]):
                 inside &= along <= (chain3d[b] - chain3d[a]) @ direction
             if inside.sum() < 6:
                 continue
             idx = idx[inside]
-            direction = _principal_direction(pts[idx], direction, width_px * voxel)
+            # Its direction and axis from its straight pipe alone (a socket or an end cap is
+            # wider); its extent from all its points.
+            body = idx[_trim_fittings(pts[idx], direction)]
+            direction = _principal_direction(pts[body], direction, width_px * voxel)
             parallel = cylinder is not None and abs(cylinder.direction @ direction) > np.cos(
                 np.radians(cfg.union_angle_deg))
             if parallel:
                 point, direction, diameter = cylinder.point, cylinder.direction, 2 * cylinder.radius
             else:
                 radius = None if cylinder is None else cylinder.radius
-                point, direction, diameter = _axis_of(pts[idx], direction, cfg, radius)
+                point, direction, diameter = _axis_of(pts[body], direction, cfg, radius)
             t = (pts[idx] - point) @ direction
             runs.append(PipeRun3D(point + t.min() * direction, point + t.max() * direction,
                                   diameter, instance))
     tees = list(flat.pixel_points(junctions)) if len(junctions) else []
     return runs, elbows, _merge_points(tees, cfg.grow_radius_m)
+
+
+def _trim_fittings(points: np.ndarray, direction: np.ndarray, wider: float = 1.25
+                   ) -> np.ndarray:
+    """Mask of a straight run's points short of the fittings at its ends: slices a quarter of
+    its visible width long (across ``direction``, square to the sensor's ray), and at either
+    end those wider than ``wider`` times the median slice dropped up to the first plain one
+    (a slice too sparse to tell is plain; a run with half its slices so is kept whole): a
+    tee's or an elbow's socket and an end cap are pipe in seed 000's labels and wider than
+    the pipe (they widen its diameter and tilt its axis)."""
+    centroid = points.mean(0)
+    across = _cross(direction, centroid / np.linalg.norm(centroid))
+    across /= max(np.linalg.norm(across), 1e-12)
+    t, lat = (points - centroid) @ direction, (points - centroid) @ across
+    step = 0.25 * (np.percentile(lat, 95.0) - np.percentile(lat, 5.0))
+    if step <= 0.0 or np.ptp(t) < 8.0 * step:
+        return np.ones(len(points), bool)  # too short a run to tell a fitting from its pipe
+    slice_of = np.minimum(((t - t.min()) / step).astype(int), int(np.ptp(t) / step))
+    count = np.bincount(slice_of)
+    # Each slice's 5-95 % width from its points sorted by slice, then across (nearest ranks).
+    ordered = lat[np.lexsort((lat, slice_of))]
+    start = np.cumsum(count) - count
+    widths = np.full(len(count), np.nan)
+    dense = count >= 6
+    widths[dense] = (ordered[start[dense] + np.round(0.95 * (count[dense] - 1)).astype(int)]
+                     - ordered[start[dense] + np.round(0.05 * (count[dense] - 1)).astype(int)])
+    if dense.sum() < 0.5 * len(count):
+        return np.ones(len(points), bool)  # too sparse a run to tell
+    plain = ~(widths > wider * np.nanmedian(widths))  # a slice too sparse to tell is kept
+    first, last = np.flatnonzero(plain)[[0, -1]]
+    keep = (slice_of >= first) & (slice_of <= last)
+    return keep if keep.sum() >= 6 else np.ones(len(points), bool)
 
 
 def _straight_cuts(chain3d: np.ndarray, cuts: list[int], tolerance: float, min_leg: int,
@@ -900,6 +962,11 @@ def _instance_runs(xyz: np.ndarray, instances: np.ndarray, fitted: list[Cylinder
             r = _check_runs(r, cylinder, xyz[members], k, cfg)
             if len(r) == 1:
                 e, t = [], []  # one straight pipe: its skeleton's bends and forks were noise
+        elif len(r) > 1 and _straight(xyz[members], max(run.diameter_m for run in r)):
+            # One straight pipe without a cylinder (true labels, a network's): the skeleton of
+            # a sparse or ragged strip forks and zig-zags, and its short chains' directions
+            # are degrees off; the principal axis of all its points is not.
+            r, e, t = [_principal_run(xyz[members], k, cfg, None)], [], []
         runs += r
         elbows += e
         tees += t
@@ -1181,10 +1248,11 @@ def _body_bulges(run: PipeRun3D, xyz: np.ndarray, cfg: StereoConfig, memo: dict 
                  ) -> list[tuple[float, np.ndarray, float]]:
     """(position along ``run`` from end 0, point on the axis, pipe diameter) where a valve
     body may sit: a stretch two diameters long (a body's length) with points (any label) on
-    the body's flanks (:func:`_body_bands`) on both sides of the axis, at least
+    the body's flanks (:func:`_body_bands`) on both sides of the axis, on each at least
     ``cfg.bulge_min_flank_ratio`` of the points on the pipe's top there (of which at least
-    ``cfg.bulge_min_top_points``) and four times the run's typical ratio (a pipe whose
-    diameter is read too small shows its own flanks all along it). The diameter and axis are
+    ``cfg.bulge_min_top_points``) and four times that flank's typical ratio along the run (a
+    pipe whose diameter is read too small, or its middle off, shows its own flank all along
+    it). The diameter and axis are
     the pipe's as the cloud shows it: a segmentation's shell wider than the pipe hides the
     body."""
     bands = _body_bands(run, xyz, memo)
@@ -1199,11 +1267,16 @@ def _body_bulges(run: PipeRun3D, xyz: np.ndarray, cfg: StereoConfig, memo: dict 
     window = np.ones(4)  # two diameters
     core, left, right = (np.convolve(np.bincount(k[m[inside]], minlength=bins), window, "same")
                          for m in (bands.top, bands.left, bands.right))
-    score = np.minimum(left, right) / np.maximum(core, 1.0)
     seen = core >= cfg.bulge_min_top_points
-    typical = np.median(score[seen]) if seen.any() else 0.0
-    labels, count = ndimage.label((score >= max(cfg.bulge_min_flank_ratio, 4.0 * typical))
-                                  & seen)
+    # Each flank against its own typical ratio: a pipe whose profile reads it narrow or off
+    # its middle shows its own flank on one side all along it.
+    bulge = seen.copy()
+    for side in (left, right):
+        ratio = side / np.maximum(core, 1.0)
+        typical = np.median(ratio[seen]) if seen.any() else 0.0
+        bulge &= ratio >= max(cfg.bulge_min_flank_ratio, 4.0 * typical)
+    score = np.minimum(left, right) / np.maximum(core, 1.0)
+    labels, count = ndimage.label(bulge)
     found = []
     across, up = bands.basis
     for j in range(1, count + 1):
@@ -1293,6 +1366,16 @@ def _check_runs(runs: list[PipeRun3D], cyl: Cylinder, points: np.ndarray, instan
         return []
     return [PipeRun3D(cyl.point + lo * cyl.direction, cyl.point + hi * cyl.direction,
                       2.0 * cyl.radius, instance)]
+
+
+def _straight(points: np.ndarray, diameter: float) -> bool:
+    """Whether an instance's points lie along one line: all but the farthest 2 % within
+    ``diameter`` of their principal axis (a pipe's visible top lies within half a diameter
+    of it; an elbow's or a tee's other leg strays farther)."""
+    centred = points - points.mean(0)
+    axis = np.linalg.svd(centred, full_matrices=False)[2][0]
+    off = np.linalg.norm(centred - np.outer(centred @ axis, axis), axis=1)
+    return bool(np.percentile(off, 98.0) < diameter)
 
 
 def _principal_run(points: np.ndarray, instance: int, cfg: StereoConfig,
