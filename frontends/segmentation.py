@@ -36,8 +36,8 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
-from scipy import ndimage
-from scipy.sparse import coo_matrix
+from numpy.lib.stride_tricks import sliding_window_view
+from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
@@ -158,6 +158,12 @@ def shell_halfwidth(cos_ray: np.ndarray, noise2: tuple[np.ndarray, np.ndarray],
     return cfg.shell_tolerance_m + 2.0 * np.sqrt(range2 * cos2 + lateral2 * (1.0 - cos2))
 
 
+def shell_widest(noise2: tuple[np.ndarray, np.ndarray], cfg: StereoConfig) -> np.ndarray:
+    """The widest ``shell_halfwidth`` over all directions at points of stereo noise
+    ``noise2`` (``ray_noise``): a bound for a first cut before the direction-dependent test."""
+    return cfg.shell_tolerance_m + 2.0 * np.sqrt(np.maximum(*noise2))
+
+
 def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Cross product of two 3-vectors (np.cross costs ~20x more on single vectors)."""
     return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2],
@@ -207,6 +213,10 @@ def _fit_circle(
     return centre, radius
 
 
+# Hypotheses scored together by ``_CylinderFitter.support``.
+_SUPPORT_CHUNK = 32
+
+
 class _CylinderFitter:
     """Fits and scores cylinder hypotheses on one (downsampled) cloud with normals."""
 
@@ -223,9 +233,8 @@ class _CylinderFitter:
         self.xyz64 = np.asarray(xyz, np.float64)
         self.tol = shell_tolerance(xyz, cfg)
         self.noise2 = ray_noise(xyz, cfg)
-        # The widest the shell gets at each point (``shell_halfwidth`` bounded over directions):
-        # a cheap first cut before the direction-dependent width.
-        self.widest = cfg.shell_tolerance_m + 2.0 * np.sqrt(np.maximum(*self.noise2))
+        # A cheap first cut before the direction-dependent width.
+        self.widest = shell_widest(self.noise2, cfg)
         self.r_min, self.r_max = cfg.pipe_radius_range_m
         # |x|^2 of every point (for the expanded distances of ``support`` and ``shell``) and |x|,
         # its distance along the viewing ray.
@@ -268,16 +277,19 @@ class _CylinderFitter:
         xp, xd = (self.xyz64 @ np.column_stack((point, direction))).T
         t = xd - point @ direction
         dist = np.sqrt(np.maximum(self.norm2 - 2.0 * xp + point @ point - t**2, 1e-24))
-        toward = self.norm2 - xp - t * xd
         residual = np.abs(dist - radius)
-        # Facing the sensor: the visible arc of a solid pipe is the half nearer the camera.
-        in_shell = (residual < (self.widest if thin_flanks else self.tol)) & (toward < 0.0)
-        if not thin_flanks:
-            return in_shell, dist, t
-        idx = np.flatnonzero(in_shell)
-        in_shell[idx] = residual[idx] < shell_halfwidth(
-            toward[idx] / (dist[idx] * self.range_m[idx]),
-            (self.noise2[0][idx], self.noise2[1][idx]), self.cfg)
+        # Facing the sensor (the visible arc of a solid pipe is the half nearer the camera) and
+        # the thin flanks tested at the points within the shell's widest reach alone.
+        idx = np.flatnonzero(residual < (self.widest if thin_flanks else self.tol))
+        toward = self.norm2[idx] - xp[idx] - t[idx] * xd[idx]
+        facing = toward < 0.0
+        idx, toward = idx[facing], toward[facing]
+        if thin_flanks:
+            idx = idx[residual[idx] < shell_halfwidth(
+                toward / (dist[idx] * self.range_m[idx]),
+                (self.noise2[0][idx], self.noise2[1][idx]), self.cfg)]
+        in_shell = np.zeros(len(dist), bool)
+        in_shell[idx] = True
         return in_shell, dist, t
 
     def longest_run(self, t: np.ndarray, seed: np.ndarray | None = None) -> tuple[float, float]:
@@ -307,10 +319,23 @@ class _CylinderFitter:
 
     def support(self, hypotheses: list[tuple]) -> np.ndarray:
         """Shell points whose normals agree with the cylinder, for every hypothesis at once
-        (ranks hypotheses: a rock patch fills a thick shell too, with the wrong normals)."""
+        (ranks hypotheses: a rock patch fills a thick shell too, with the wrong normals).
+        Hypotheses go ``_SUPPORT_CHUNK`` at a time: a chunk's (hypothesis, point) arrays stay
+        in cache, and no count depends on the chunking."""
         point = np.array([h[0] for h in hypotheses])  # (H, 3)
         direction = np.array([h[1] for h in hypotheses])
         radius = np.array([h[2] for h in hypotheses])[:, None]
+        cos_limit = np.cos(np.radians(2.0 * self.cfg.max_normal_error_deg))
+        counts = np.zeros(len(hypotheses), np.int64)
+        for lo in range(0, len(hypotheses), _SUPPORT_CHUNK):
+            part = slice(lo, lo + _SUPPORT_CHUNK)
+            counts[part] = self._support_counts(point[part], direction[part], radius[part],
+                                                cos_limit)
+        return counts
+
+    def _support_counts(self, point: np.ndarray, direction: np.ndarray, radius: np.ndarray,
+                        cos_limit: float) -> np.ndarray:
+        """``support`` of the hypotheses (H, 3) points, (H, 3) directions, (H, 1) radii."""
         xyz = self.xyz64
         # Every dot product of rel = x - p with a vector w expanded as x.w - p.w, so the work is
         # a few (N, 3) @ (3, H) products instead of (H, N, 3) temporaries (about 3x faster):
@@ -318,21 +343,22 @@ class _CylinderFitter:
         t = xyz @ direction.T - np.sum(point * direction, 1)  # (N, H)
         rel2 = (self.norm2[:, None] - 2.0 * xyz @ point.T + np.sum(point**2, 1)).T
         dist = np.sqrt(np.maximum(rel2 - t.T**2, 1e-18))  # (H, N)
-        toward = self.norm2 - point @ xyz.T - t.T * (direction @ xyz.T)
         residual = np.abs(dist - radius)
-        in_shell = (residual < self.widest) & (toward < 0.0)
-        h, n = np.nonzero(in_shell)
+        # The side towards the sensor, the thin shell and the normals only at the (hypothesis,
+        # point) pairs in the widest shell, not over all of them.
+        h, n = np.nonzero(residual < self.widest)
+        toward = self.norm2[n] - (point @ xyz.T)[h, n] - t[n, h] * (direction @ xyz.T)[h, n]
+        facing = toward < 0.0
+        h, n, toward = h[facing], n[facing], toward[facing]
+        dist = dist[h, n]
         thin = residual[h, n] < shell_halfwidth(
-            toward[h, n] / (dist[h, n] * self.range_m[n]), (self.noise2[0][n], self.noise2[1][n]),
-            self.cfg)
-        # The normals' test only at the (hypothesis, point) pairs in a shell, not over all of
-        # them: radial.n = rel.n - t (d.n).
-        h, n = h[thin], n[thin]
+            toward / (dist * self.range_m[n]), (self.noise2[0][n], self.noise2[1][n]), self.cfg)
+        h, n, dist = h[thin], n[thin], dist[thin]
+        # radial.n = rel.n - t (d.n).
         normals = self.normals[n]
         normal_dot = (np.einsum("ij,ij->i", xyz[n] - point[h], normals)
                       - t[n, h] * np.einsum("ij,ij->i", direction[h], normals))
-        agree = normal_dot / dist[h, n] > np.cos(np.radians(2.0 * self.cfg.max_normal_error_deg))
-        return np.bincount(h[agree], minlength=len(hypotheses))
+        return np.bincount(h[normal_dot / dist > cos_limit], minlength=len(point))
 
     def refine(
         self, members: np.ndarray, start: tuple | None = None, iterations: int = 3,
@@ -425,19 +451,22 @@ class _CylinderFitter:
             return None
         up = cyl.toward_sensor()
         side = _cross(cyl.direction, up)
-        # Height above the axis (towards the sensor) and offset beside it of every point.
-        height, lateral = (self.xyz64 @ np.column_stack((up, side))).T
-        height -= cyl.point @ up
-        lateral = np.abs(lateral - cyl.point @ side)
+        # Height above the axis (towards the sensor) and offset beside it of every point: the
+        # height where a test asks for it.
+        up_side = self.xyz64 @ np.column_stack((up, side))
+        up_at_axis = cyl.point @ up
         # A solid pipe hides everything inside the half of its bore facing the sensor; a rock
         # cut by a cylinder does not. (The far half fills with stereo smear at the silhouette.)
-        inside = along & (dist < cyl.radius - self.tol) & (height > 0.0)
-        if inside.sum() > cfg.max_inside_fraction * keep.sum():
+        bore = np.flatnonzero(along & (dist < cyl.radius - self.tol))
+        if np.count_nonzero(up_side[bore, 0] - up_at_axis > 0.0) > (
+                cfg.max_inside_fraction * keep.sum()):
             return None
         # A pipe stands out of what it lies on: beside its silhouette the surface drops below
         # the axis. A cylinder fitted to the top of a larger rock has the rock continuing there.
-        beside = along & (lateral > 1.3 * cyl.radius) & (lateral < 2.5 * cyl.radius)
-        if beside.sum() >= 5 and np.median(height[beside]) > cfg.max_side_height * cyl.radius:
+        lateral = np.abs(up_side[:, 1] - cyl.point @ side)
+        beside = np.flatnonzero(along & (lateral > 1.3 * cyl.radius) & (lateral < 2.5 * cyl.radius))
+        if len(beside) >= 5 and np.median(up_side[beside, 0] - up_at_axis) > (
+                cfg.max_side_height * cyl.radius):
             return None
         u, v = _basis(cyl.direction)
         rel = self.xyz64[keep] - cyl.point
@@ -501,16 +530,25 @@ def height_above_ground(xyz: np.ndarray, cfg: StereoConfig) -> np.ndarray:
     depth = np.asarray(xyz[:, 2], np.float64)
     order = np.argsort(flat + 0.5 * (depth - depth.min()) / (np.ptp(depth) + 1e-9))
     z_sorted = xyz[order, 2]
-    starts = np.flatnonzero(np.r_[True, np.diff(flat[order]) > 0])
+    first = np.r_[True, np.diff(flat[order]) > 0]
+    starts = np.flatnonzero(first)
     counts = np.diff(np.r_[starts, len(order)])
+    occupied = flat[order][starts]
     depth = np.full(shape[0] * shape[1], np.nan)
-    depth[flat[order][starts]] = 0.5 * (z_sorted[starts + (counts - 1) // 2]
-                                        + z_sorted[starts + counts // 2])
+    depth[occupied] = 0.5 * (z_sorted[starts + (counts - 1) // 2] + z_sorted[starts + counts // 2])
     grid = depth.reshape(shape)
-    # Empty cells take the frame's median so the window median stays defined.
-    ground = ndimage.median_filter(np.where(np.isnan(grid), np.nanmedian(grid), grid),
-                                   size=cfg.raised_window_cells, mode="nearest")
-    return ground.reshape(-1)[flat] - xyz[:, 2]
+    # Empty cells take the frame's median so the window median stays defined. The window
+    # medians (scipy's median_filter with mode "nearest": the middle of the window's sorted
+    # values, edge cells repeated) at the occupied cells alone, the only ones a point reads.
+    size = cfg.raised_window_cells
+    padded = np.pad(np.where(np.isnan(grid), np.nanmedian(grid), grid),
+                    ((size // 2, (size - 1) // 2),) * 2, mode="edge")
+    windows = sliding_window_view(padded, (size, size))[np.divmod(occupied, shape[1])]
+    ground = np.partition(windows.reshape(len(occupied), -1), size * size // 2,
+                          axis=1)[:, size * size // 2]
+    cell_of = np.empty(len(flat), np.intp)
+    cell_of[order] = np.cumsum(first) - 1  # each point's index among the occupied cells
+    return ground[cell_of] - xyz[:, 2]
 
 
 def _raised_regions(xyz: np.ndarray, cfg: StereoConfig) -> list[np.ndarray]:
@@ -531,7 +569,13 @@ def radius_components(points: np.ndarray, radius: float) -> np.ndarray:
     # unbalanced (sliding midpoint) one builds and answers faster.
     pairs = cKDTree(points, balanced_tree=False).query_pairs(radius, output_type="ndarray")
     n = len(points)
-    graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
+    # The graph in CSR built here (rows grouped by one sort of the first indices): from COO,
+    # scipy also sorts every row and sums duplicates, which a pair list never has. The
+    # components do not depend on the order within a row.
+    indptr = np.zeros(n + 1, np.int64)
+    np.cumsum(np.bincount(pairs[:, 0], minlength=n), out=indptr[1:])
+    columns = pairs[np.argsort(pairs[:, 0]), 1]
+    graph = csr_matrix((np.ones(len(pairs)), columns, indptr), shape=(n, n))
     return connected_components(graph, directed=False)[1]
 
 
@@ -651,8 +695,9 @@ def find_pipes(xyz: np.ndarray, rgb: np.ndarray | None, cfg: StereoConfig) -> li
     fitter = _CylinderFitter(pts, estimate_normals(pts, cfg.normal_knn), salient, cfg, ratio)
     # One tree for the patches and the pair partners; unbalanced (sliding midpoint) builds in
     # three quarters of the time and answers these queries as fast, with the same answers
-    # (nearest points and sorted balls).
-    tree = cKDTree(pts, balanced_tree=False)
+    # (nearest points and sorted balls), and so do leaves of 64 points (a few hundred queries
+    # do not pay for the deeper tree of the default 16).
+    tree = cKDTree(pts, leafsize=64, balanced_tree=False)
     if rgb is not None and cfg.use_colour_hypotheses:
         # A region of pipe colour can hold a tee, an elbow or a valve, which no one cylinder
         # fits: local patches of it can be straight pipe.
@@ -700,9 +745,10 @@ def find_pipes(xyz: np.ndarray, rgb: np.ndarray | None, cfg: StereoConfig) -> li
         for region in _components(pts, rest, cfg.grow_radius_m, cfg.min_pipe_points):
             extra += [(index[region], None)] + [(index[local], None) for local in
                                                 patches(pts, tree, region, rng, cfg)]
-        scored = _fit_seeds(fitter.subset(free), extra, on_seed=True)
-        _select([(score, cyl, free[support]) for score, cyl, support in scored], accepted,
-                taken, cfg)
+        if extra:  # (the fitter of the free points costs a pass over all its attributes)
+            scored = _fit_seeds(fitter.subset(free), extra, on_seed=True)
+            _select([(score, cyl, free[support]) for score, cyl, support in scored], accepted,
+                    taken, cfg)
     return accepted
 
 
@@ -763,14 +809,19 @@ def label_shells(xyz: np.ndarray, cylinders: list[Cylinder], cfg: StereoConfig,
     has them."""
     labels = np.zeros(len(xyz), np.uint8)
     noise2 = ray_noise(xyz, cfg)
+    # The direction-dependent width only at the points within the widest shell (a hair wider:
+    # rounding must not cut a point the exact test keeps).
+    widest = shell_widest(noise2, cfg) * (1.0 + 1e-9)
     xyz64 = np.asarray(xyz, np.float64)
-    range_m = np.linalg.norm(xyz64, axis=1)
     for cyl, (dist, t, _) in zip(cylinders, frames or axis_frames(xyz, cylinders), strict=True):
-        radial = xyz64 - cyl.point - t[:, None] * cyl.direction
         dist = np.maximum(dist, 1e-12)
-        cos_ray = np.einsum("ij,ij->i", radial, xyz64) / (dist * range_m)
-        along = (t >= cyl.t_range[0]) & (t <= cyl.t_range[1])
-        labels[along & (np.abs(dist - cyl.radius) < shell_halfwidth(cos_ray, noise2, cfg))] = PIPE
+        residual = np.abs(dist - cyl.radius)
+        idx = np.flatnonzero((t >= cyl.t_range[0]) & (t <= cyl.t_range[1]) & (residual < widest))
+        near = xyz64[idx]
+        radial = near - cyl.point - t[idx, None] * cyl.direction
+        cos_ray = np.einsum("ij,ij->i", radial, near) / (dist[idx] * np.linalg.norm(near, axis=1))
+        labels[idx[residual[idx] < shell_halfwidth(cos_ray, (noise2[0][idx], noise2[1][idx]),
+                                                   cfg)]] = PIPE
     return labels
 
 

@@ -14,8 +14,10 @@ from frontends.segmentation import (
     _fit_circle,
     estimate_normals,
     find_pipes,
+    height_above_ground,
     label_shells,
     measured_disparity_noise,
+    radius_components,
     valve_regions,
 )
 
@@ -92,6 +94,66 @@ def test_support_ranks_the_true_cylinder_first():
         np.radians(2.0 * CFG.max_normal_error_deg))
     assert support[0] == np.sum(in_shell & agree)
 
+
+
+def test_support_of_many_hypotheses_is_each_ones_own():
+    """More hypotheses than one chunk of ``support``: every count is the hypothesis's alone."""
+    rng = np.random.default_rng(6)
+    xyz = _seabed_and_pipe(rng).astype(np.float32)
+    fitter = _CylinderFitter(xyz, estimate_normals(xyz, CFG.normal_knn),
+                             np.zeros(len(xyz), bool), CFG)
+    along = np.array([1.0, 0.0, 0.05]) / np.linalg.norm([1.0, 0.0, 0.05])
+    hypotheses = [(np.array([0.0, 0.0, 1.6]) + rng.normal(0.0, 0.01, 3), along,
+                   float(rng.uniform(0.03, 0.07))) for _ in range(75)]
+    support = fitter.support(hypotheses)
+    assert support.max() > 0
+    assert support.tolist() == [int(fitter.support([h])[0]) for h in hypotheses]
+
+
+def test_radius_components_match_the_distance_graph():
+    rng = np.random.default_rng(7)
+    points = rng.uniform(0.0, 1.0, (400, 3))
+    dist = np.linalg.norm(points[:, None] - points[None], axis=2)
+    # Components of the graph of pairs closer than the radius, by flooding from each point in
+    # turn: numbered in the order of their first points.
+    want = np.full(len(points), -1)
+    for start in range(len(points)):
+        if want[start] < 0:
+            label, front = want.max() + 1, [start]
+            want[start] = label
+            while front:
+                near = np.flatnonzero((dist[front] < 0.08).any(0) & (want < 0))
+                want[near] = label
+                front = list(near)
+    got = radius_components(points, 0.08)
+    assert 1 < got.max() < len(points) - 1  # some joined, some apart
+    assert np.array_equal(got, want)
+    # No pair within the radius: every point its own component.
+    assert np.array_equal(radius_components(points, 1e-6), np.arange(len(points)))
+
+
+@pytest.mark.parametrize("window", [15, 4])
+def test_height_above_ground_is_the_median_filtered_depth(window):
+    """The window medians at the occupied cells are scipy's median filter of the cell depths
+    (empty cells at the frame's median, edges repeated), read at each point's cell."""
+    from scipy import ndimage
+
+    cfg = CFG.model_copy(update={"raised_window_cells": window})
+    xyz = _seabed_and_pipe(np.random.default_rng(8))
+    xyz = xyz[(xyz[:, 0] < 0.2) | (xyz[:, 1] > 0.1)]  # an empty corner
+    cell = np.floor(xyz[:, :2] / cfg.raised_cell_m).astype(int)
+    cell -= cell.min(0)
+    grid = np.full(cell.max(0) + 1, np.nan)
+    for key in {tuple(c) for c in cell}:
+        grid[key] = np.median(xyz[(cell == key).all(1), 2])
+    ground = ndimage.median_filter(np.where(np.isnan(grid), np.nanmedian(grid), grid),
+                                   size=window, mode="nearest")
+    want = ground[cell[:, 0], cell[:, 1]] - xyz[:, 2]
+    height = height_above_ground(xyz, cfg)
+    assert np.allclose(height, want, rtol=0.0, atol=1e-12)
+    # The pipe's top stands out of the seabed.
+    assert np.median(height[np.abs(xyz[:, 1]) < 0.03]) > 0.03
+    assert abs(np.median(height[np.abs(xyz[:, 1]) > 0.1])) < 0.01
 
 def _pipe_with_tops(tops: list[np.ndarray], r: float = 0.05, depth: float = 1.5):
     """(cloud, cylinder) of a pipe of radius ``r`` lying along x on a flat seabed seen from
