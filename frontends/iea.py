@@ -23,24 +23,27 @@ Steps (defaults from the authors' public code, see ``StereoConfig``):
 6. runs of one pipe (across instances too) whose ends are within 0.15 m and directions within
    15 degrees are one run (a piece too short to have a direction joins a run whose axis runs
    through it), lengthened over clusters too small for instances that lie in line (and united
-   again where they now meet); then cut again at valves and at tees (junctions where runs of
-   two directions meet, and runs ending on another's side; none at a valve, nor elbows: a
-   valve labelled pipe makes skeleton junctions and bends); elbows and tees moved to where
-   the runs' axes meet (an elbow no two runs of two directions reach is dropped); run ends at
-   an elbow or tee taken to it, free ends to where the pipe's points along the axis stop;
-   before the cut, valves the segmentation missed (a run drawn through them): where the
-   cloud around a run bulges to a valve body's width (measured on the pipe as the cloud shows
-   it, any labels), the valve models registered there as to a labelled valve (step 3), and a
-   labelled valve on a run the cloud shows plain there (no body beside it) dropped; run ends
-   at a valve seen whole taken back to where its points begin; free ends of two instances'
-   runs meeting where their axes cross are an elbow;
+   again where they now meet), and joined across a longer stretch the labels missed where the
+   cloud shows the pipe all along it (no hole, no valve); then cut again at valves and at tees
+   (junctions where runs of two directions meet, and runs ending on another's side; none at a
+   valve, nor elbows: a valve labelled pipe makes skeleton junctions and bends); elbows and
+   tees moved to where the runs' axes meet (an elbow no two runs of two directions reach is
+   dropped); run ends at an elbow or tee taken to it, free ends to where the pipe's points
+   along the axis stop; before the cut, valves the segmentation missed (a run drawn through
+   them): where the cloud around a run bulges to a valve body's width (measured on the pipe as
+   the cloud shows it, any labels; on one flank, with the stem over the axis, where the other
+   is unseen), the valve models registered there as to a labelled valve (step 3), and a
+   labelled valve on a run the cloud shows plain there (no body beside it) dropped; run ends at
+   a valve seen whole taken back to where its points begin; free ends of two instances' runs
+   meeting where their axes cross are an elbow;
 7. each straight run: its axis (the segmentation's cylinder, else a circle as wide as the
    points' silhouette fitted to them, short of the wider fittings at its ends and of the
    other pipes at a junction; an instance without a cylinder whose points lie along one line
    is one run along their principal axis), length, grip point;
 8. valve direction refined from the pipes near it (one pipe: its direction; two or three with
    two parallel: theirs); three pipes make a 3-way valve, else the type is read from the cloud:
-   a pipe leaving the valve square to its refined axis makes it 3-way.
+   a pipe leaving the valve square to its refined axis makes it 3-way; a centre registered
+   more than a quarter diameter off its pipe's axis is taken onto it.
 """
 
 from __future__ import annotations
@@ -71,6 +74,11 @@ from frontends.valve_models import VALVE_TYPES, load_valve_model, valve_model_po
 
 REFERENCE_DIAMETER_M = 0.06  # pipe diameter the seed's 0.015 m ICP threshold was set for
 VALVE_HALF_LENGTH = 1.0  # a valve body's reach along its flow axis, in pipe diameters (models)
+# Points within a diameter of a gap's axis in each slice a diameter long for the cloud to show
+# the pipe there (as many as a profile strip needs, :func:`_raised_profile`).
+GAP_MIN_SLICE_POINTS = 5
+# A registered valve centre farther off its pipe's axis (in pipe diameters) is taken onto it.
+VALVE_MAX_AXIS_OFFSET = 0.25
 # The valve models' body radius and a 3-way valve's port reach from the axis, in pipe
 # diameters (``sim.sensors.world_pipes._valve``); and the farthest model point from the
 # centroid of its points (the lever's tip and the body's ends: 1.6 diameters).
@@ -623,6 +631,74 @@ def _lengthened(runs: list[PipeRun3D], crumbs: list[np.ndarray], cfg: StereoConf
     return runs
 
 
+def _shows_pipe(gap: PipeRun3D, xyz: np.ndarray) -> bool:
+    """Whether the cloud (any labels) shows the pipe all along ``gap`` (a run between two
+    pieces of one): at least ``GAP_MIN_SLICE_POINTS`` points within a diameter of its axis in
+    each slice a diameter long, and in each piece three diameters long (enough points for each
+    strip of the profile) a raised strip (:func:`_raised_profile`) half to one and a half times
+    as wide as the pipe (not a valve body, nor a rock), its middle and axis within half a
+    diameter of ``gap``'s."""
+    d = gap.diameter_m
+    t, lat, h = _run_frame(gap, xyz)
+    near = (np.abs(lat) < 2.0 * d) & (t > 0.0) & (t < gap.length_m)
+    t, lat, h = t[near], lat[near], h[near]
+    # A hole in the cloud (a rock's shadow) shows nothing: the pieces' median profiles would
+    # read the pipe on either side of it.
+    on_pipe = t[np.hypot(lat, h) < d]
+    slices = max(1, int(gap.length_m / d))
+    if np.bincount(np.minimum((on_pipe / gap.length_m * slices).astype(int), slices - 1),
+                   minlength=slices).min() < GAP_MIN_SLICE_POINTS:
+        return False
+    pieces = max(1, int(gap.length_m / (3.0 * d)))
+    for k in range(pieces):
+        lo, hi = k * gap.length_m / pieces, (k + 1) * gap.length_m / pieces
+        on = (t >= lo) & (t < hi)
+        piece = PipeRun3D(gap.p0 + lo * gap.direction, gap.p0 + hi * gap.direction, d, -1)
+        profile = _raised_profile(piece, t[on] - lo, lat[on], h[on])
+        if profile is None:
+            return False
+        width, middle, axis_height = profile
+        if not (0.5 * d <= width <= 1.5 * d and abs(middle) < 0.5 * d
+                and abs(axis_height) < 0.5 * d):
+            return False
+    return True
+
+
+def _bridged(runs: list[PipeRun3D], xyz: np.ndarray, valve_points: np.ndarray,
+             cfg: StereoConfig) -> list[PipeRun3D]:
+    """Pieces of one straight pipe farther apart than the union distance (the segmentation
+    missed a stretch of it) united where the cloud shows the pipe all along the gap
+    (:func:`_shows_pipe`) and no valve's points (mask ``valve_points``) lie in it: parallel
+    within the union angle, each one's near end on the other's axis line (within a
+    diameter)."""
+    runs = list(runs)
+    cos_max = np.cos(np.radians(cfg.union_angle_deg))
+    valve_xyz = xyz[valve_points]
+    merged = True
+    while merged:
+        merged = False
+        for i, j in itertools.combinations(range(len(runs)), 2):
+            a, b = runs[i], runs[j]
+            if abs(a.direction @ b.direction) < cos_max:
+                continue
+            p, q = min(((p, q) for p in (a.p0, a.p1) for q in (b.p0, b.p1)),
+                       key=lambda e: np.linalg.norm(e[0] - e[1]))
+            d = max(a.diameter_m, b.diameter_m)
+            if (np.linalg.norm(p - q) <= cfg.union_distance_m or _across(a, b) > d
+                    or _across(b, a) > d or 0.0 < (q - a.p0) @ a.direction < a.length_m):
+                continue  # near enough for the union, off each other's line, or overlapping
+            gap = PipeRun3D(p, q, d, a.instance)
+            t, lat, h = _run_frame(gap, valve_xyz)
+            if np.any((t > 0.0) & (t < gap.length_m) & (np.hypot(lat, h) < d)) \
+                    or not _shows_pipe(gap, xyz):
+                continue
+            runs[i] = _united(a, b)
+            del runs[j]
+            merged = True
+            break
+    return runs
+
+
 def unite_runs(runs: list[PipeRun3D], cfg: StereoConfig) -> list[PipeRun3D]:
     """Runs with ends within the union distance and parallel directions merged (repeatedly)."""
     runs = list(runs)
@@ -701,22 +777,30 @@ def refine_valve(valve: Valve3D, runs: list[PipeRun3D], tree: cKDTree,
     """Seed 000's valve refinement from the pipes near its centre (in place), then its type:
     3-way with three pipes near, else by the pipe on a third port (``tree``: see
     :func:`_valve_type_from_ports`) square to the refined axis (the registered one can be a
-    quarter turn off, pulled by a closed valve's lever)."""
+    quarter turn off, pulled by a closed valve's lever); then its centre taken onto the pipe's
+    axis when the registration left it more than ``VALVE_MAX_AXIS_OFFSET`` off."""
     near = _near_runs(valve.centre, runs, cfg.valve_pipe_search_m)
     cos_parallel = np.cos(np.radians(cfg.union_angle_deg))
-    axis = None
+    pipe = None
     if len(near) == 1:
-        axis = near[0].direction
+        pipe = near[0]
     else:
         for i in range(len(near)):
             for j in range(i + 1, len(near)):
                 if abs(near[i].direction @ near[j].direction) > cos_parallel:
                     # The longer of the two fixes the direction better.
-                    axis = max(near[i], near[j], key=lambda r: r.length_m).direction
-    if axis is not None:
-        valve.axis = axis if axis @ valve.axis >= 0 else -axis
+                    pipe = max(near[i], near[j], key=lambda r: r.length_m)
+    if pipe is not None:
+        valve.axis = pipe.direction if pipe.direction @ valve.axis >= 0 else -pipe.direction
     valve.valve_type = "3way" if len(near) >= 3 else _valve_type_from_ports(
         tree, valve.centre, valve.axis, valve.diameter_m)[0]
+    if pipe is not None:
+        # Its centre is on that pipe's axis: the models registered to a body whose flanks the
+        # cloud lacks slide off it, deeper along the ray. Closer in, the registration (to the
+        # whole body) places it better than one run's axis fit does.
+        foot = pipe.p0 + ((valve.centre - pipe.p0) @ pipe.direction) * pipe.direction
+        if np.linalg.norm(valve.centre - foot) > VALVE_MAX_AXIS_OFFSET * valve.diameter_m:
+            valve.centre = foot
 
 
 def _branches(centre: np.ndarray, runs: list[PipeRun3D], cfg: StereoConfig,
@@ -947,7 +1031,8 @@ def _instance_runs(xyz: np.ndarray, instances: np.ndarray, fitted: list[Cylinder
                    ) -> tuple[list[PipeRun3D], list[np.ndarray], list[np.ndarray]]:
     """Runs, elbows and tees of the pipe instances (ids 0 .. len(``fitted``) - 1, each with
     its segmentation cylinder or None) as ``instances`` holds them now (after the valves took
-    their points), united and lengthened over the point clusters ``crumbs``."""
+    their points), united and lengthened over the point clusters ``crumbs``, and joined across
+    stretches the labels missed where the cloud shows the pipe (:func:`_bridged`)."""
     runs, elbows, tees = [], [], []
     for k, cylinder in enumerate(fitted):
         members = np.flatnonzero(instances == k)
@@ -974,6 +1059,7 @@ def _instance_runs(xyz: np.ndarray, instances: np.ndarray, fitted: list[Cylinder
     # again. Pieces shorter than a pipe run may be (the segmentation's bound) left after
     # the union are skeleton loops and spurs at elbows and junctions.
     runs = unite_runs(_lengthened(unite_runs(runs, cfg), crumbs, cfg), cfg)
+    runs = _bridged(runs, xyz, instances >= len(fitted), cfg)
     return ([r for r in runs if r.length_m >= cfg.min_length_diameters * r.diameter_m],
             elbows, tees)
 
@@ -1252,7 +1338,8 @@ def _body_bulges(run: PipeRun3D, xyz: np.ndarray, cfg: StereoConfig, memo: dict 
     ``cfg.bulge_min_flank_ratio`` of the points on the pipe's top there (of which at least
     ``cfg.bulge_min_top_points``) and four times that flank's typical ratio along the run (a
     pipe whose diameter is read too small, or its middle off, shows its own flank all along
-    it). The diameter and axis are
+    it); or on one flank so, with a stem and handle standing over the axis there (as many
+    points as the top needs, the same ratios). The diameter and axis are
     the pipe's as the cloud shows it: a segmentation's shell wider than the pipe hides the
     body."""
     bands = _body_bands(run, xyz, memo)
@@ -1265,16 +1352,23 @@ def _body_bulges(run: PipeRun3D, xyz: np.ndarray, cfg: StereoConfig, memo: dict 
     inside = (bands.along > -step) & (bands.along < run.length_m + step)
     k = np.clip(np.searchsorted(edges, bands.along[inside]) - 1, 0, bins - 1)
     window = np.ones(4)  # two diameters
-    core, left, right = (np.convolve(np.bincount(k[m[inside]], minlength=bins), window, "same")
-                         for m in (bands.top, bands.left, bands.right))
+    core, left, right, raised = (
+        np.convolve(np.bincount(k[m[inside]], minlength=bins), window, "same")
+        for m in (bands.top, bands.left, bands.right, bands.raised))
     seen = core >= cfg.bulge_min_top_points
-    # Each flank against its own typical ratio: a pipe whose profile reads it narrow or off
-    # its middle shows its own flank on one side all along it.
-    bulge = seen.copy()
-    for side in (left, right):
-        ratio = side / np.maximum(core, 1.0)
+
+    def stands_out(count: np.ndarray) -> np.ndarray:
+        # Against its own typical ratio along the run: a pipe whose profile reads it narrow
+        # or off its middle shows its own flank on one side all along it.
+        ratio = count / np.maximum(core, 1.0)
         typical = np.median(ratio[seen]) if seen.any() else 0.0
-        bulge &= ratio >= max(cfg.bulge_min_flank_ratio, 4.0 * typical)
+        return ratio >= max(cfg.bulge_min_flank_ratio, 4.0 * typical)
+
+    flanks = [stands_out(side) for side in (left, right)]
+    # A stereo rig looking past a pipe's side sees one flank of the body only; then the stem
+    # and handle standing over the axis must show.
+    stem = (raised >= cfg.bulge_min_top_points) & stands_out(raised)
+    bulge = seen & ((flanks[0] & flanks[1]) | ((flanks[0] | flanks[1]) & stem))
     score = np.minimum(left, right) / np.maximum(core, 1.0)
     labels, count = ndimage.label(bulge)
     found = []
