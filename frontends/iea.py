@@ -456,8 +456,13 @@ def _trim_fittings(points: np.ndarray, direction: np.ndarray, wider: float = 1.2
                      - ordered[start[dense] + np.round(0.05 * (count[dense] - 1)).astype(int)])
     if dense.sum() < 0.5 * len(count):
         return np.ones(len(points), bool)  # too sparse a run to tell
-    plain = ~(widths > wider * np.nanmedian(widths))  # a slice too sparse to tell is kept
-    first, last = np.flatnonzero(plain)[[0, -1]]
+    wide = widths > wider * np.nanmedian(widths)
+    # The body from the first to the last dense plain slice; the sparse slices past it kept
+    # unless a wide one lies beyond them (a sliver of a slice, or a stray point past a socket,
+    # must not keep the socket).
+    first, last = np.flatnonzero(dense & ~wide)[[0, -1]]
+    first = first if wide[:first].any() else 0
+    last = last if wide[last + 1:].any() else len(count) - 1
     keep = (slice_of >= first) & (slice_of <= last)
     return keep if keep.sum() >= 6 else np.ones(len(points), bool)
 
@@ -1375,7 +1380,9 @@ def _body_bulges(run: PipeRun3D, xyz: np.ndarray, cfg: StereoConfig, memo: dict 
     across, up = bands.basis
     for j in range(1, count + 1):
         members = np.flatnonzero(labels == j)
-        along = float(edges[members[np.argmax(score[members])]] + step)
+        # The window of bin k (np.convolve "same" with 4 taps: bins k-2..k+1) is centred on
+        # its lower edge.
+        along = float(edges[members[np.argmax(score[members])]])
         point = (run.p0 + along * run.direction + bands.middle * across
                  + bands.axis_height * up)
         found.append((along, point, d))

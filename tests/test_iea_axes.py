@@ -96,3 +96,17 @@ def test_fittings_trimmed_off_a_run_end_but_not_off_a_sparse_run():
     sparse, _ = _silhouette_pipe(rng, [1.0, 0.0], 0.15, 0.03, 10, 1.5, 0.003)
     sparse[:, 0] += 0.6
     assert _trim_fittings(np.concatenate([pipe, sparse]), direction).all()
+
+
+@pytest.mark.parametrize(("socket_m", "stray"), [(0.076, False), (0.08, True)])
+def test_a_sparse_slice_past_a_socket_does_not_keep_it(socket_m, stray):
+    """A sliver of a last slice (a socket length that leaves a short remainder) or one stray
+    point past the socket is too sparse to be plain pipe: the socket is still left out."""
+    rng = np.random.default_rng(4)
+    pipe, _ = _silhouette_pipe(rng, [1.0, 0.0], 0.6, 0.03, 3000, 1.5, 0.003)
+    socket, _ = _silhouette_pipe(rng, [1.0, 0.0], socket_m, 0.06, int(7500 * socket_m), 1.5,
+                                 0.003)
+    socket[:, 0] += 0.6
+    extra = np.array([[0.70, 0.0, 1.44]]) if stray else np.empty((0, 3))
+    keep = _trim_fittings(np.concatenate([pipe, socket, extra]), np.array([1.0, 0.0, 0.0]))
+    assert keep[len(pipe):len(pipe) + len(socket)].mean() < 0.1

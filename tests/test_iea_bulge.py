@@ -34,7 +34,7 @@ def test_iea_finds_a_missed_valve_showing_one_flank_and_its_stem(seed):
     kept = ~((np.abs(along) < 2 * radius) & (side > 1.1 * radius) & (up > -0.5 * radius))
     extraction = extract(cloud.xyz[kept], labels[kept], CFG)
     assert len(extraction.valves) == 1
-    assert np.linalg.norm(extraction.valves[0].centre - axis_point) < 2 * radius
+    assert np.linalg.norm(extraction.valves[0].centre - axis_point) < radius
     assert sorted(r.ends.count("valve") for r in extraction.runs) == [1, 1]
 
 

@@ -29,7 +29,7 @@ from frontends.stereo import StereoFrontend, stereo_covariance
 from frontends.valve_models import load_valve_model
 from slam.mission import array_to_pointcloud2
 
-CFG = StereoConfig()
+CFG = StereoConfig(segmentation="geometric")  # the no-training frontend these tests are about
 
 
 def _downward_scene(rng, pipe=True, valve: str | None = None, rocks: int = 12, radius=0.06):
@@ -132,12 +132,12 @@ def test_pipe_found_without_colour_and_rocks_rejected():
     assert cyl.radius == pytest.approx(0.06, rel=0.2)
     rocks_only, _ = _downward_scene(np.random.default_rng(4), pipe=False, rocks=25)
     assert segment_geometric(rocks_only, CFG).cylinders == []
-    assert StereoFrontend().process(rocks_only) == []
+    assert StereoFrontend(CFG).process(rocks_only) == []
 
 
 def test_frontend_pipe_observation():
     cloud, (axis_point, direction) = _downward_scene(np.random.default_rng(5))
-    observations = StereoFrontend().process(cloud)
+    observations = StereoFrontend(CFG).process(cloud)
     pipes = [o for o in observations if isinstance(o, PipeObservation)]
     assert len(pipes) == 1
     axis = pipes[0].axis_sensor
@@ -186,7 +186,7 @@ def test_valve_on_pipe_segmented_and_extracted():
                                                      rocks=6)
     seg = segment_geometric(cloud, CFG)
     assert (seg.labels == VALVE).sum() > CFG.min_valve_points
-    valves = [o for o in StereoFrontend().process(cloud)
+    valves = [o for o in StereoFrontend(CFG).process(cloud)
               if isinstance(o, PointObservation) and o.kind == PointKind.VALVE]
     assert len(valves) == 1
     # On the pipe axis across, and within one pipe diameter along it: ICP slides the valve
@@ -338,7 +338,7 @@ def test_iea_finds_a_valve_the_labels_missed(valve):
         return
     assert len(extraction.valves) == 1
     assert extraction.valves[0].valve_type == "2way"
-    assert np.linalg.norm(extraction.valves[0].centre - axis_point) < 2 * radius
+    assert np.linalg.norm(extraction.valves[0].centre - axis_point) < radius
     assert sorted(r.ends.count("valve") for r in extraction.runs) == [1, 1]
 
 
