@@ -15,7 +15,7 @@ class StereoConfig(BaseModel):
 
     enabled: bool = Field(True, description="run this frontend when its topic is present")
     segmentation: Literal["geometric", "learned", "both"] = Field(
-        "geometric",
+        "both",
         description="geometric: no-training cylinder fitting on points + normals; learned: the "
         "EdgeConv network (frontends/models/stereo_edgeconv.pt); both: the network's pipes "
         "and valves kept where the geometry confirms them, the geometric segmentation where "
@@ -194,8 +194,9 @@ class StereoConfig(BaseModel):
     bulge_min_flank_ratio: float = Field(
         0.08, gt=0.0,
         description="a run's stretch is a valve body the segmentation missed when its points on "
-        "the body's flanks (both sides) are at least this fraction of those on the pipe's top "
-        "(and four times the run's typical fraction), ratio",
+        "the body's flanks (both sides, or one side and the stem over the axis) are each at "
+        "least this fraction of those on the pipe's top (and four times their typical fraction "
+        "along the run), ratio",
     )
     bulge_min_top_points: int = Field(
         15, ge=1,
