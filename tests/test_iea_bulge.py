@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from scipy.spatial import cKDTree
-from test_stereo import _downward_scene
+from test_stereo import _downward_scene, valve_scene_frame
 
 from frontends.config import StereoConfig
 from frontends.iea import PipeRun3D, Valve3D, extract, refine_valve
@@ -23,13 +23,7 @@ def test_iea_finds_a_missed_valve_showing_one_flank_and_its_stem(seed):
     over the axis beside that flank still make the run bulge there, so the IEA registers a
     valve and cuts the run at it."""
     radius = 0.06
-    cloud, (axis_point, direction) = _downward_scene(np.random.default_rng(seed), valve="2way",
-                                                     rocks=0, radius=radius)
-    rel = cloud.xyz - axis_point
-    along = rel @ direction
-    side = rel @ np.cross([0.0, 0.0, -1.0], direction)
-    up = -rel[:, 2]
-    off_axis = np.linalg.norm(rel - np.outer(along, direction), axis=1)
+    cloud, axis_point, (along, side, up, off_axis) = valve_scene_frame(seed, radius)
     labels = np.where(off_axis < 1.2 * radius, PIPE, 0).astype(np.uint8)
     kept = ~((np.abs(along) < 2 * radius) & (side > 1.1 * radius) & (up > -0.5 * radius))
     extraction = extract(cloud.xyz[kept], labels[kept], CFG)

@@ -449,6 +449,18 @@ def test_iea_valve_on_a_tee_parts_the_three_pipes(seed):
     assert np.allclose(sorted(r.length_m for r in extraction.runs), [0.5, 0.6, 0.6], atol=0.04)
 
 
+def valve_scene_frame(seed: int, radius: float):
+    """A downward scene of a 2-way valve on a pipe (no rocks): the cloud, the valve's axis
+    point and every point's (along the pipe, beside it, up towards the rig, off its axis), m."""
+    cloud, (axis_point, direction) = _downward_scene(np.random.default_rng(seed), valve="2way",
+                                                     rocks=0, radius=radius)
+    rel = cloud.xyz - axis_point
+    along = rel @ direction
+    off_axis = np.linalg.norm(rel - np.outer(along, direction), axis=1)
+    return cloud, axis_point, (along, rel @ np.cross([0.0, 0.0, -1.0], direction), -rel[:, 2],
+                               off_axis)
+
+
 @pytest.mark.parametrize("seed", range(4))
 def test_iea_keeps_a_valve_whose_body_flank_is_a_hole(seed):
     """Stereo leaves holes on a textureless valve body. Labels as the segmentation gives them
@@ -456,13 +468,7 @@ def test_iea_keeps_a_valve_whose_body_flank_is_a_hole(seed):
     one flank of the body gone from the cloud, the stem and handle standing over the pipe
     still make it a valve (a stretch of plain pipe top has nothing above it)."""
     radius = 0.06
-    cloud, (axis_point, direction) = _downward_scene(np.random.default_rng(seed), valve="2way",
-                                                     rocks=0, radius=radius)
-    rel = cloud.xyz - axis_point
-    along = rel @ direction
-    side = rel @ np.cross([0.0, 0.0, -1.0], direction)
-    up = -rel[:, 2]
-    off_axis = np.linalg.norm(rel - np.outer(along, direction), axis=1)
+    cloud, axis_point, (along, side, up, off_axis) = valve_scene_frame(seed, radius)
     labels = np.where(off_axis < 1.6 * radius, PIPE, 0).astype(np.uint8)
     at_valve = np.abs(along) < 2 * radius
     labels[at_valve & (up > 1.6 * radius) & (np.abs(side) < 2 * radius)] = VALVE
