@@ -324,7 +324,11 @@ def _axis_of(points: np.ndarray, direction: np.ndarray, cfg: StereoConfig,
     ray = centroid / np.linalg.norm(centroid)
     if radius is None:
         radius = _silhouette_radius(points, direction, cfg)
-    below = CENTROID_DEPTH * radius * ray
+    # Towards the sensor square to the pipe (an oblique ray's part along the axis moves the
+    # point along the pipe, not off it).
+    across = ray - (ray @ direction) * direction
+    norm = np.linalg.norm(across)
+    below = CENTROID_DEPTH * radius * (across / norm if norm > 1e-6 else ray)
     if len(points) < 6:
         return centroid + below, direction, 2.0 * radius
     u, v = _basis(direction)
@@ -590,6 +594,13 @@ def _across(line: PipeRun3D, other: PipeRun3D) -> float:
     return float(np.linalg.norm(offset - (offset @ line.direction) * line.direction))
 
 
+def _overlap(a: PipeRun3D, b: PipeRun3D) -> bool:
+    """Whether the shorter of two runs overlaps the longer along the longer's axis."""
+    longer, shorter = (a, b) if a.length_m >= b.length_m else (b, a)
+    t = (np.array([shorter.p0, shorter.p1]) - longer.p0) @ longer.direction
+    return bool(t.max() > 0.0 and t.min() < longer.length_m)
+
+
 def _united(a: PipeRun3D, b: PipeRun3D) -> PipeRun3D:
     """One run over two collinear ones: the line through their four ends (their span fixes
     the direction far better than either piece alone), over both extents."""
@@ -690,7 +701,7 @@ def _bridged(runs: list[PipeRun3D], xyz: np.ndarray, valve_points: np.ndarray,
                        key=lambda e: np.linalg.norm(e[0] - e[1]))
             d = max(a.diameter_m, b.diameter_m)
             if (np.linalg.norm(p - q) <= cfg.union_distance_m or _across(a, b) > d
-                    or _across(b, a) > d or 0.0 < (q - a.p0) @ a.direction < a.length_m):
+                    or _across(b, a) > d or _overlap(a, b)):
                 continue  # near enough for the union, off each other's line, or overlapping
             gap = PipeRun3D(p, q, d, a.instance)
             t, lat, h = _run_frame(gap, valve_xyz)
@@ -723,8 +734,7 @@ def unite_runs(runs: list[PipeRun3D], cfg: StereoConfig) -> list[PipeRun3D]:
                 gap = min(np.linalg.norm(p - q) for p in (a.p0, a.p1) for q in (b.p0, b.p1))
                 # Pieces that overlap along the axis (two skeleton chains of one pipe meeting
                 # a branch's junction each run on past it) are no gap apart.
-                t = (np.array([shorter.p0, shorter.p1]) - longer.p0) @ longer.direction
-                if t.max() > 0.0 and t.min() < longer.length_m:
+                if _overlap(a, b):
                     gap = 0.0
                 if gap > cfg.union_distance_m:
                     continue

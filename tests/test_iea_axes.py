@@ -110,3 +110,16 @@ def test_a_sparse_slice_past_a_socket_does_not_keep_it(socket_m, stray):
     extra = np.array([[0.70, 0.0, 1.44]]) if stray else np.empty((0, 3))
     keep = _trim_fittings(np.concatenate([pipe, socket, extra]), np.array([1.0, 0.0, 0.0]))
     assert keep[len(pipe):len(pipe) + len(socket)].mean() < 0.1
+
+
+def test_axis_below_a_few_points_is_square_to_the_pipe():
+    """Too few points for a circle fit: the axis lies the centroid depth below them towards
+    the sensor square to the pipe, not along an oblique ray (which would move it along the
+    pipe and off it by less)."""
+    direction = np.array([1.0, 0.0, 1.0]) / np.sqrt(2.0)
+    points = np.array([[0.0, -0.01, 2.0], [0.0, 0.01, 2.0], [0.02, 0.0, 2.02],
+                       [-0.02, 0.0, 1.98]])
+    point, _, _ = _axis_of(points, direction, CFG, 0.03)
+    offset = point - points.mean(0)
+    assert abs(offset @ direction) < 1e-9
+    assert np.linalg.norm(offset) == pytest.approx(np.pi / 4.0 * 0.03)
