@@ -340,14 +340,15 @@ class _CylinderFitter:
         # Every dot product of rel = x - p with a vector w expanded as x.w - p.w, so the work is
         # a few (N, 3) @ (3, H) products instead of (H, N, 3) temporaries (about 3x faster):
         # t = rel.d, |radial|^2 = |rel|^2 - t^2, radial.w = rel.w - t (d.w).
-        t = xyz @ direction.T - np.sum(point * direction, 1)  # (N, H)
-        rel2 = (self.norm2[:, None] - 2.0 * xyz @ point.T + np.sum(point**2, 1)).T
+        xd, xp = xyz @ direction.T, xyz @ point.T  # (N, H)
+        t = xd - np.sum(point * direction, 1)
+        rel2 = (self.norm2[:, None] - 2.0 * xp + np.sum(point**2, 1)).T
         dist = np.sqrt(np.maximum(rel2 - t.T**2, 1e-18))  # (H, N)
         residual = np.abs(dist - radius)
         # The side towards the sensor, the thin shell and the normals only at the (hypothesis,
         # point) pairs in the widest shell, not over all of them.
         h, n = np.nonzero(residual < self.widest)
-        toward = self.norm2[n] - (point @ xyz.T)[h, n] - t[n, h] * (direction @ xyz.T)[h, n]
+        toward = self.norm2[n] - xp[n, h] - t[n, h] * xd[n, h]
         facing = toward < 0.0
         h, n, toward = h[facing], n[facing], toward[facing]
         dist = dist[h, n]
