@@ -1383,8 +1383,12 @@ def _body_bulges(run: PipeRun3D, xyz: np.ndarray, cfg: StereoConfig, memo: dict 
     # A stereo rig looking past a pipe's side sees one flank of the body only; then the stem
     # and handle standing over the axis must show.
     stem = (raised >= cfg.bulge_min_top_points) & stands_out(raised)
-    bulge = seen & ((flanks[0] & flanks[1]) | ((flanks[0] | flanks[1]) & stem))
-    score = np.minimum(left, right) / np.maximum(core, 1.0)
+    both_flanks = flanks[0] & flanks[1]
+    bulge = seen & (both_flanks | ((flanks[0] | flanks[1]) & stem))
+    # The body's middle: where both flanks stand out most, or the one flank and the stem (the
+    # other flank's few points there are noise).
+    score = np.where(both_flanks, np.minimum(left, right),
+                     np.maximum(left, right) + raised) / np.maximum(core, 1.0)
     labels, count = ndimage.label(bulge)
     found = []
     across, up = bands.basis
