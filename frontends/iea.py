@@ -66,6 +66,7 @@ from frontends.segmentation import (
     _basis,
     _cross,
     downsample,
+    principal_axis,
     radius_components,
     shell_tolerance,
 )
@@ -1488,7 +1489,7 @@ def _straight(points: np.ndarray, diameter: float) -> bool:
     ``diameter`` of their principal axis (a pipe's visible top lies within half a diameter
     of it; an elbow's or a tee's other leg strays farther)."""
     centred = points - points.mean(0)
-    axis = np.linalg.svd(centred, full_matrices=False)[2][0]
+    axis = principal_axis(points)
     off = np.linalg.norm(centred - np.outer(centred @ axis, axis), axis=1)
     return bool(np.percentile(off, 98.0) < diameter)
 
@@ -1497,7 +1498,7 @@ def _principal_run(points: np.ndarray, instance: int, cfg: StereoConfig,
                    cyl: Cylinder | None) -> PipeRun3D:
     """One run along an instance's principal axis (its cylinder's radius when it has one),
     over its points' extent."""
-    direction = np.linalg.svd(points - points.mean(0), full_matrices=False)[2][0]
+    direction = principal_axis(points)
     point, direction, diameter = _axis_of(points, direction, cfg,
                                           None if cyl is None else cyl.radius)
     t = (points - point) @ direction
@@ -1529,12 +1530,9 @@ def _instance_diameter(points: np.ndarray, cfg: StereoConfig, cyl: Cylinder | No
         return 2.0 * cyl.radius
 
     def width(members: np.ndarray) -> float:
-        centred = members - members.mean(0)
-        return 2.0 * _silhouette_radius(
-            members, np.linalg.svd(centred, full_matrices=False)[2][0], cfg)
+        return 2.0 * _silhouette_radius(members, principal_axis(members), cfg)
 
-    centred = points - points.mean(0)
-    t = centred @ np.linalg.svd(centred, full_matrices=False)[2][0]
+    t = (points - points.mean(0)) @ principal_axis(points)
     pieces = max(1, int(np.ptp(t) / piece_m))
     piece = np.minimum(((t - t.min()) / (np.ptp(t) + 1e-12) * pieces).astype(int), pieces - 1)
     fits = [width(points[piece == k]) for k in range(pieces) if np.sum(piece == k) >= 6]

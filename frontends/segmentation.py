@@ -178,6 +178,11 @@ def _basis(direction: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return u, _cross(direction, u)
 
 
+def principal_axis(points: np.ndarray) -> np.ndarray:
+    """The unit direction of largest spread of ``points`` (N, 3) about their mean (PCA)."""
+    return np.linalg.svd(points - points.mean(0), full_matrices=False)[2][0]
+
+
 # The tiny ridge of ``_fit_circle``'s normal equations (keeps a degenerate sample solvable).
 _RIDGE = 1e-12 * np.eye(3)
 
@@ -379,7 +384,7 @@ class _CylinderFitter:
         centroid = pts.mean(0)
         colour = colour_only and self.salient[members].mean() >= self.cfg.colour_support
         if start is None:
-            direction = np.linalg.svd(pts - centroid, full_matrices=False)[2][0]
+            direction = principal_axis(pts)
             init, line_point = None, centroid
         else:
             line_point, direction, radius = start
@@ -430,7 +435,7 @@ class _CylinderFitter:
             # Axis direction from the axis points p - r n of the shell (robust for short runs).
             axis_pts = pts - radius * self.normals[kept]
             centroid = pts.mean(0)
-            new_dir = np.linalg.svd(axis_pts - axis_pts.mean(0), full_matrices=False)[2][0]
+            new_dir = principal_axis(axis_pts)
             direction = new_dir if abs(new_dir @ direction) > np.cos(np.radians(20)) else direction
             u, v = _basis(direction)
             init = (np.array([(point - centroid) @ u, (point - centroid) @ v]), radius)
